@@ -12,6 +12,13 @@ import typer
 app = typer.Typer(help="prefnav: adaptable RL navigation tuned to human preference.", no_args_is_help=True,
                   add_completion=False)
 
+
+
+@app.callback()
+def _root() -> None:
+    """prefnav: adaptable RL navigation tuned to human preference (Choi et al., ICRA 2020)."""
+
+
 # (module, sub-app name or None to merge its commands at top level)
 _PARTS = [
     ("prefnav_cli.sim_cmds", "sim"),
@@ -30,8 +37,8 @@ for _module, _name in _PARTS:
     if _name:
         app.add_typer(_mod.app, name=_name)
     else:
-        for _cmd in _mod.app.registered_commands:
-            app.registered_commands.append(_cmd)
+        app.registered_commands.extend(_mod.app.registered_commands)
+        app.registered_groups.extend(_mod.app.registered_groups)
 
 
 if __name__ == "__main__":

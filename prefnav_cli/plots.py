@@ -16,7 +16,7 @@ from sim.params import describe  # noqa: E402
 from sim.trajectory import Trajectory, summary  # noqa: E402
 
 COLORS = {"table": "#b58b5a", "chair": "#d9b88f", "counter": "#7a5230", "box": "#8c8c8c",
-          "cylinder": "#6f8fa8", "pillar": "#555555"}
+          "cylinder": "#6f8fa8", "pillar": "#555555", "door": "#3a7d44"}
 
 
 def draw_layout(ax, layout: Layout) -> None:

@@ -15,7 +15,7 @@ class World:
 
     ``scan[cell_offset[l] + ix * ny[l] + iy]`` is cell (ix, iy) of layout l;
     ``ahead[ahead_offset[l] + g * n_cells[l] + node]`` its next-waypoint table; ``segments[l]``
-    is padded with NaN segments (which nothing hits).
+    is padded with NaN segments (which nothing hits); ``clearance`` is indexed like ``scan``.
     """
 
     layouts: list[CompiledLayout]
@@ -27,6 +27,7 @@ class World:
     ahead: np.ndarray  # flat int32 (local node indices)
     ahead_offset: np.ndarray
     segments: np.ndarray  # (L, S_max, 4)
+    clearance: np.ndarray  # (cells,) float64 distance from each cell centre to the nearest segment
 
     @classmethod
     def from_compiled(cls, compiled: list[CompiledLayout]) -> "World":
@@ -48,6 +49,7 @@ class World:
             ahead=np.concatenate([c.ahead.ravel() for c in compiled]),
             ahead_offset=ahead_offset,
             segments=segs,
+            clearance=np.concatenate([c.clearance.ravel() for c in compiled]).astype(np.float64),
         )
 
     @classmethod

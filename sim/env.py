@@ -52,6 +52,10 @@ SCAN_NOISE, SCALE_NOISE, PHI_NOISE = 0.05, 0.05, 0.1
 MAX_GOALS = 512  #: goal sequence length per agent and episode
 AGENT_RAYS = 12  #: rays per nearby agent for the dynamic part of the scan
 SPAWN_SEPARATION = 1.0
+SPAWN_JITTER = 0.03  #: uniform jitter (m) of a spawn around its cell centre, per axis
+#: min clearance of a spawn cell: the square's half-diagonal (any heading) plus the jitter
+SPAWN_CLEARANCE = ROBOT_HALF * math.sqrt(2) + SPAWN_JITTER * math.sqrt(2) + 0.01
+SCAN_EXACT_SPREAD = 0.3  #: table cells disagreeing by more (m) -> the exact bin instead (see _scan)
 BIN_CENTERS = np.deg2rad(-180.0 + 20.0 * (np.arange(N_BINS) + 0.5))
 
 #: t_social sweep times: 0.1 s steps up to the stop threshold, 0.2 s beyond (s)
@@ -113,11 +117,14 @@ class NavEnv:
             keeps layout ``e % len(world)``.
         params_sampler: ``(rng, n_agents) -> (N, 7)`` w for a new episode; default: keep the w
             given to :meth:`reset` (or mid_mid).
+        shared_episodes: every environment gets the same starts, goals and noise (all envs on
+            one layout): B parameters compared side by side in one batch, as a preference
+            query's pair is.
     """
 
     def __init__(self, world: World, n_envs: int = 1, n_agents: int = 10, max_steps: int = 500,
                  seed: int = 0, layout_sampler: Callable | None = None,
-                 params_sampler: Callable | None = None):
+                 params_sampler: Callable | None = None, shared_episodes: bool = False):
         self.world, self.E, self.N, self.T = world, int(n_envs), int(n_agents), int(max_steps)
         ss = np.random.SeedSequence(seed)
         noise_ss, reset_ss, param_ss, layout_ss = ss.spawn(4)
@@ -127,6 +134,7 @@ class NavEnv:
         self.layout_rng = np.random.default_rng(layout_ss)
         self.layout_sampler = layout_sampler
         self.params_sampler = params_sampler
+        self.shared = bool(shared_episodes)
         self.episode = np.zeros(self.E, dtype=np.int64)
         E, N = self.E, self.N
         self.layout_id = np.arange(E) % len(world)
@@ -155,7 +163,8 @@ class NavEnv:
     def _reset_envs(self, envs: np.ndarray, keep_w: bool = False) -> None:
         world = self.world
         for e in envs:  # episode starts only, never inside the step's hot path
-            rng = np.random.default_rng([self._reset_seeds.entropy, int(e), int(self.episode[e])])
+            stream = 0 if self.shared else int(e)
+            rng = np.random.default_rng([self._reset_seeds.entropy, stream, int(self.episode[e])])
             self.episode[e] += 1
             if self.layout_sampler is not None:
                 self.layout_id[e] = int(self.layout_sampler(self.layout_rng))
@@ -163,7 +172,7 @@ class NavEnv:
             if not keep_w and self.params_sampler is not None:
                 self.w[e] = self.params_sampler(self.param_rng, self.N)
             starts = self._spawn(comp, rng)
-            self.pos[e] = comp.cell_center(starts) + rng.uniform(-0.03, 0.03, (self.N, 2))
+            self.pos[e] = comp.cell_center(starts) + rng.uniform(-SPAWN_JITTER, SPAWN_JITTER, (self.N, 2))
             self.theta[e] = rng.uniform(-math.pi, math.pi, self.N)
             self.v[e] = 0.0
             self.om[e] = 0.0
@@ -182,10 +191,12 @@ class NavEnv:
         self.clean_scan[envs] = self._scan(envs)
 
     def _spawn(self, comp, rng) -> np.ndarray:
-        """N free cells at least SPAWN_SEPARATION apart (rejection sampling)."""
+        """N free cells at least SPAWN_SEPARATION apart (rejection sampling), each with room for
+        the square at any heading (free cells alone only guarantee FREE_CLEARANCE < half-diagonal)."""
         chosen: list[int] = []
         pts: list[np.ndarray] = []
-        candidates = rng.permutation(comp.free_nodes)
+        roomy = comp.free_nodes[comp.clearance.ravel()[comp.free_nodes] >= SPAWN_CLEARANCE]
+        candidates = rng.permutation(roomy)
         centers = comp.cell_center(candidates)
         for node, c in zip(candidates, centers):
             if all(np.hypot(*(c - p)) >= SPAWN_SEPARATION for p in pts):
@@ -318,8 +329,11 @@ class NavEnv:
 
     def _resolve_collisions(self, old_pos, old_th, new_pos, new_th, v_new) -> np.ndarray:
         """Revert robots whose new pose overlaps a segment or another robot (in place)."""
-        reach = np.abs(v_new) * DT + ROBOT_HALF * math.sqrt(2) + 0.02
-        cand = self.clean_scan.min(axis=-1) < reach
+        # Only robots whose new square may reach a segment get the exact test. The bound is the
+        # exact clearance of the nearest table cell (1-Lipschitz), not the scan: 1-degree rays
+        # overestimate the distance to a wall seen end-on by several centimetres.
+        reach = np.abs(v_new) * DT + ROBOT_HALF * math.sqrt(2) + 1e-3
+        cand = self._static_clearance(old_pos) < reach
         collision = np.zeros((self.E, self.N), bool)
         if cand.any():
             e, i = np.nonzero(cand)
@@ -344,6 +358,17 @@ class NavEnv:
                 break
             collision |= bad
         return collision
+
+    def _static_clearance(self, pos: np.ndarray) -> np.ndarray:
+        """Lower bound ``(E, N)`` on the distance from ``pos (E, N, 2)`` to the nearest segment."""
+        w = self.world
+        lid = self.layout_id[:, None]
+        nx, ny = w.nx[lid], w.ny[lid]
+        f = (pos - w.origin[lid]) / CELL
+        ix = np.clip(np.floor(f[..., 0]).astype(np.int64), 0, nx - 1)
+        iy = np.clip(np.floor(f[..., 1]).astype(np.int64), 0, ny - 1)
+        off = np.hypot(f[..., 0] - ix - 0.5, f[..., 1] - iy - 0.5) * CELL
+        return w.clearance[w.cell_offset[lid] + ix * ny + iy] - off
 
     def _overlaps_static(self, e: np.ndarray, pos: np.ndarray, th: np.ndarray) -> np.ndarray:
         """Exact test: does the square at ``pos (C, 2)``, ``th (C,)`` touch any segment of its layout?"""
@@ -425,6 +450,16 @@ class NavEnv:
         s01 = w.scan[base + 1, k]
         s11 = w.scan[base + nyb + 1, k]
         scan = (s00 * (1 - tx) * (1 - ty) + s10 * tx * (1 - ty) + s01 * (1 - tx) * ty + s11 * tx * ty)
+        # Where the four cells disagree, an obstacle edge crosses the bin's border between them
+        # and the blend is meaningless (a wall corner 0.3 m ahead can read 2 m): those few bins
+        # get the exact minimum over the wedge instead.
+        lo = np.minimum(np.minimum(s00, s10), np.minimum(s01, s11))
+        hi = np.maximum(np.maximum(s00, s10), np.maximum(s01, s11))
+        fe, fi, fb = np.nonzero(hi - lo > SCAN_EXACT_SPREAD)
+        if len(fe):
+            a0 = th[fe, fi] - math.pi + fb * (2 * math.pi / N_BINS)
+            scan[fe, fi, fb] = _wedge_min_range(pos[fe, fi], a0, 2 * math.pi / N_BINS,
+                                                self.layout_id[envs][fe], w.segments)
         return self._scan_agents(envs, scan)
 
     def _scan_agents(self, envs: np.ndarray, scan: np.ndarray) -> np.ndarray:
@@ -462,10 +497,11 @@ class NavEnv:
         old_th = self.theta if old_th is None else old_th
         if draw_noise:
             # Fixed shapes every step: the noise stream never depends on w or on events.
+            B = 1 if self.shared else E
             self._noise = (
-                self.noise_rng.normal(0.0, SCAN_NOISE, (E, N, N_BINS)),
-                self.noise_rng.normal(1.0, SCALE_NOISE, (E, N, 6)),
-                self.noise_rng.normal(0.0, PHI_NOISE, (E, N)),
+                self.noise_rng.normal(0.0, SCAN_NOISE, (B, N, N_BINS)),
+                self.noise_rng.normal(1.0, SCALE_NOISE, (B, N, 6)),
+                self.noise_rng.normal(0.0, PHI_NOISE, (B, N)),
             )
         n_scan, n_scale, n_phi = self._noise
         obs = np.empty((E, N, OBS_DIM), dtype=np.float32)
@@ -529,6 +565,53 @@ def _ray_box(ox, oy, ux, uy, half):
     t_far = np.minimum(tx_hi, ty_hi)
     ok = (t_far >= np.maximum(t_near, 0.0))
     return np.where(ok, np.maximum(t_near, 0.0), np.inf)
+
+
+def _wedge_min_range(origin: np.ndarray, a0: np.ndarray, width: float, lid: np.ndarray,
+                     segments: np.ndarray) -> np.ndarray:
+    """Exact scan bins: for wedges from ``origin (F, 2)`` spanning angles ``a0 .. a0 + width``
+    (``width`` < pi), the distance to the nearest point inside the wedge of the segments
+    ``segments[lid] (F, S, 4)``, capped at MAX_RANGE. NaN segments (padding) never count.
+
+    Only (wedge, segment) pairs whose bounding boxes meet are evaluated: the wedge's box is that
+    of the triangle (origin, origin + R u0, origin + R u1), R = MAX_RANGE / cos(width / 2),
+    which contains the wedge's sector.
+    """
+    out = np.full(len(origin), MAX_RANGE)
+    if len(origin) == 0:
+        return out
+    reach = MAX_RANGE / math.cos(width / 2)
+    c0, s0, c1, s1 = np.cos(a0), np.sin(a0), np.cos(a0 + width), np.sin(a0 + width)
+    ox, oy = origin[:, 0], origin[:, 1]
+    bx0 = np.minimum(0.0, reach * np.minimum(c0, c1)) + ox
+    bx1 = np.maximum(0.0, reach * np.maximum(c0, c1)) + ox
+    by0 = np.minimum(0.0, reach * np.minimum(s0, s1)) + oy
+    by1 = np.maximum(0.0, reach * np.maximum(s0, s1)) + oy
+    one = len(segments) == 1
+    segs = segments[:1] if one else segments[lid]  # (1 or F, S, 4): no copy for one layout
+    x1, y1, x2, y2 = segs[..., 0], segs[..., 1], segs[..., 2], segs[..., 3]
+    meet = ((np.minimum(x1, x2) <= bx1[:, None]) & (np.maximum(x1, x2) >= bx0[:, None])
+            & (np.minimum(y1, y2) <= by1[:, None]) & (np.maximum(y1, y2) >= by0[:, None]))
+    f, k = np.nonzero(meet)  # NaN padding compares False
+    if len(f) == 0:
+        return out
+    seg = segs[0, k] if one else segs[f, k]
+    ax, ay = seg[:, 0] - ox[f], seg[:, 1] - oy[f]
+    ex, ey = seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]
+    u0x, u0y, u1x, u1y = c0[f], s0[f], c1[f], s1[f]
+    lo, hi = np.zeros(len(f)), np.ones(len(f))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # Inside the wedge: left of u0 (cross(u0, q) >= 0) and right of u1 (cross(q, u1) >= 0);
+        # each is c + t d >= 0 along the segment q = a + t e.
+        for c, d in ((u0x * ay - u0y * ax, u0x * ey - u0y * ex), (ax * u1y - ay * u1x, ex * u1y - ey * u1x)):
+            r = -c / d
+            lo = np.where(d > 0, np.maximum(lo, r), lo)
+            hi = np.where(d < 0, np.minimum(hi, r), hi)
+            hi = np.where((d == 0) & (c < 0), -1.0, hi)
+    t = np.clip(-(ax * ex + ay * ey) / np.maximum(ex * ex + ey * ey, 1e-12), lo, hi)
+    dist = np.where(lo <= hi, np.hypot(ax + t * ex, ay + t * ey), MAX_RANGE)
+    np.minimum.at(out, f, dist)
+    return out
 
 
 def _segment_hits_box(p0: np.ndarray, p1: np.ndarray, half: float) -> np.ndarray:

@@ -28,7 +28,7 @@ from sim.errors import LayoutError
 class Obstacle:
     """A closed polygon ``(m, 2)`` (counter-clockwise) with a kind, for drawing and 3D."""
 
-    kind: str  # table, chair, counter, box, cylinder, pillar
+    kind: str  # table, chair, counter, box, cylinder, pillar, door
     polygon: np.ndarray
     height: float = 0.75
 
@@ -96,6 +96,15 @@ def box_walls(x0: float, y0: float, x1: float, y1: float, doors=()) -> list[tupl
     return segs
 
 
+def entrance_door(x0: float, x1: float) -> Obstacle:
+    """A closed door in a gap ``x0 .. x1`` of the bottom wall (y = 0), 6 cm thick.
+
+    The simulated world ends at the walls: an open gap would let robots drive out into space
+    with no walls, scan table or path graph.
+    """
+    return Obstacle("door", rect((x0 + x1) / 2, 0.0, x1 - x0, 0.06), 2.0)
+
+
 def _segs(lines) -> np.ndarray:
     return np.asarray(lines, dtype=np.float64).reshape(-1, 4)
 
@@ -112,7 +121,7 @@ def cafe(seed: int = 0) -> Layout:
     rng = np.random.default_rng(seed)
     W, H = 14.0, 10.0
     walls = box_walls(0, 0, W, H, doors=[("b", 6.0, 7.4)])
-    obstacles: list[Obstacle] = [Obstacle("counter", rect(12.9, 5.5, 0.8, 5.0), 1.05)]
+    obstacles: list[Obstacle] = [entrance_door(6.0, 7.4), Obstacle("counter", rect(12.9, 5.5, 0.8, 5.0), 1.05)]
     goals: list[tuple[float, float]] = []
     counter_goals = [(11.9, 3.6), (11.9, 5.5), (11.9, 7.4)]
     for col, cx in enumerate((2.3, 5.5, 8.7)):
@@ -276,7 +285,7 @@ def room(seed: int) -> Layout:
     W, H = float(rng.uniform(8, 15)), float(rng.uniform(7, 11))
     door_x = float(rng.uniform(1.0, W - 2.5))
     walls = box_walls(0, 0, W, H, doors=[("b", door_x, door_x + 1.3)])
-    obstacles: list[Obstacle] = []
+    obstacles: list[Obstacle] = [entrance_door(door_x, door_x + 1.3)]
     placed: list[tuple[float, float, float]] = [(door_x + 0.65, 0.0, 1.2)]
     if rng.random() < 0.7:
         length = float(rng.uniform(2.0, 4.0))

@@ -15,8 +15,8 @@ def rollout(world: World, controller, w: np.ndarray, *, n_agents: int = 10, step
 
     Args:
         w: ``(7,)`` or ``(B, 7)``: each of the B environments runs all its agents at one w;
-            they share the env seed, so starts, waypoints and noise are the same in every one
-            (the pair of a preference query is ``rollout(world, c, [w1, w2], seed=s)``).
+            they share the env seed (``shared_episodes``), so starts, waypoints and noise are
+            the same in every one (a query's pair is ``rollout(world, c, [w1, w2], seed=s)``).
             ``(B, N, 7)`` gives each agent its own w.
         controller: anything with ``act(obs, w, hidden) -> (action, hidden)`` and
             ``initial_hidden(batch_shape)``.
@@ -29,10 +29,8 @@ def rollout(world: World, controller, w: np.ndarray, *, n_agents: int = 10, step
     if w.ndim == 2:
         w = np.repeat(w[:, None, :], n_agents, axis=1)
     B = w.shape[0]
-    # One environment per row, all seeded alike: each runs its own NavEnv so that random
-    # streams coincide exactly (a batched env would give env b its own spawn stream).
-    envs = [NavEnv(world, n_envs=1, n_agents=n_agents, max_steps=steps + 1, seed=seed) for _ in range(B)]
-    obs = np.concatenate([env.reset(w[b:b + 1]) for b, env in enumerate(envs)])
+    env = NavEnv(world, n_envs=B, n_agents=n_agents, max_steps=steps + 1, seed=seed, shared_episodes=True)
+    obs = env.reset(w)
     hidden = controller.initial_hidden((B, n_agents))
     poses = np.zeros((steps + 1, B, n_agents, 3))
     wps = np.zeros((steps + 1, B, n_agents, 2))
@@ -44,20 +42,18 @@ def rollout(world: World, controller, w: np.ndarray, *, n_agents: int = 10, step
     t_soc = np.zeros_like(v)
 
     def snapshot(t):
-        for b, env in enumerate(envs):
-            poses[t, b, :, :2] = env.pos[0]
-            poses[t, b, :, 2] = env.theta[0]
-            wps[t, b] = env.waypoints_xy()[0]
+        poses[t, ..., :2] = env.pos
+        poses[t, ..., 2] = env.theta
+        wps[t] = env.waypoints_xy()
 
     snapshot(0)
     for t in range(steps):
         action, hidden = controller.act(obs, w, hidden)
-        outs = [env.step(action[b:b + 1]) for b, env in enumerate(envs)]
-        obs = np.concatenate([o.obs for o in outs])
-        for b, o in enumerate(outs):
-            v[t, b], om[t, b] = envs[b].v[0], envs[b].om[0]
-            parts[t, b] = np.stack([o.parts[k][0] for k in REWARD_PARTS], axis=-1)
-            stop[t, b], coll[t, b], t_soc[t, b] = o.stop[0], o.collision[0], o.t_social[0]
+        out = env.step(action)
+        obs = out.obs
+        v[t], om[t] = env.v, env.om
+        parts[t] = np.stack([out.parts[k] for k in REWARD_PARTS], axis=-1)
+        stop[t], coll[t], t_soc[t] = out.stop, out.collision, out.t_social
         snapshot(t + 1)
         if progress is not None:
             progress(t + 1)

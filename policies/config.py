@@ -1,0 +1,58 @@
+"""Every tunable of Algorithm 1 (SAC + GRU, randomised w) in one place."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass
+class NetConfig:
+    """Layer sizes of actor and critic (Fig. 2 left; the paper gives none)."""
+
+    obs_hidden: int = 64  #: observation branch width
+    w_hidden: int = 32  #: navigation-parameter branch width
+    action_hidden: int = 32  #: critic's action branch width
+    merge_hidden: int = 128  #: FC after concatenating the branches
+    gru_hidden: int = 128  #: GRU state size
+    head_hidden: int = 128  #: FC after the GRU
+
+
+@dataclass
+class TrainConfig:
+    """SAC with recurrent replay on the batched simulator (SPEC §5)."""
+
+    seed: int = 0
+    n_envs: int = 16  #: environments stepped together (E)
+    n_agents: int = 10  #: agents per environment (N, the paper's 10)
+    episode_steps: int = 1000  #: T: episodes truncate here
+    n_mazes: int = 32  #: procedural mazes in the training pool
+    n_rooms: int = 32  #: procedural furnished rooms in the pool (cafe-like, never the cafe)
+    fixed_params: str | None = None  #: baseline name: train a fixed-w policy (Table III comparison)
+
+    gamma: float = 0.99
+    tau: float = 0.005  #: target network Polyak factor
+    lr_actor: float = 3e-4
+    lr_critic: float = 3e-4
+    lr_alpha: float = 3e-4
+    init_alpha: float = 0.1
+    target_entropy: float = -2.0  #: -|A|
+    batch_sequences: int = 48  #: sequences per update
+    burn_in: int = 8  #: steps replayed only to warm the GRU state
+    train_len: int = 16  #: steps per sequence that carry loss
+    replay_steps: int = 8000  #: time steps kept per agent stream (x E*N streams)
+    warmup_steps: int = 150  #: env steps with uniform random actions before learning
+    updates_per_step: float = 0.5  #: gradient updates per batched env step (E*N transitions)
+    grad_clip: float = 10.0
+    torch_threads: int = 1  #: 1: the env steps on the other core; OpenMP spin-waits when oversubscribed
+
+    checkpoint_minutes: float = 5.0
+    log_every_updates: int = 200
+    net: NetConfig = field(default_factory=NetConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        d = dict(d)
+        net = NetConfig(**d.pop("net", {}))
+        return cls(net=net, **d)

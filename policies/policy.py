@@ -1,0 +1,74 @@
+"""The shipped policy: a trained actor behind the numpy ``act`` interface every controller has.
+
+A checkpoint is a plain dict (``torch.save``): format tag, version, network sizes, actor
+weights and metadata. Loading needs none of the training state.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policies.config import NetConfig
+from policies.networks import Actor
+from sim import params as P
+
+FORMAT = "prefnav-policy"
+VERSION = 1
+DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "adaptable.pt"
+
+
+class PolicyLoadError(ValueError):
+    """A checkpoint file is missing or not a prefnav policy."""
+
+
+class Policy:
+    """``act(obs (..., 26), w (..., 7) physical units, hidden) -> (action (..., 2), hidden)``."""
+
+    def __init__(self, actor: Actor, net: NetConfig, meta: dict | None = None):
+        self.actor = actor.eval()
+        self.net = net
+        self.meta = dict(meta or {})
+        self.name = self.meta.get("name", "adaptable")
+
+    def initial_hidden(self, batch_shape: tuple[int, ...]) -> torch.Tensor:
+        return torch.zeros(1, int(np.prod(batch_shape)), self.net.gru_hidden)
+
+    @torch.no_grad()
+    def act(self, obs, w, hidden=None, deterministic: bool = True):
+        obs = np.asarray(obs, dtype=np.float32)
+        lead = obs.shape[:-1]
+        w = np.broadcast_to(np.asarray(w, dtype=np.float64), lead + (P.DIM,))
+        o = torch.from_numpy(obs.reshape(-1, 1, obs.shape[-1]))
+        z = torch.from_numpy(P.normalize(w).reshape(-1, 1, P.DIM).astype(np.float32))
+        if hidden is None:
+            hidden = self.initial_hidden(lead)
+        mu, log_std, hidden = self.actor(o, z, hidden)
+        a = torch.tanh(mu) if deterministic else Actor.sample(mu, log_std)[0]
+        return a.reshape(lead + (2,)).numpy().astype(np.float64), hidden
+
+    def save(self, path: str | Path) -> None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"format": FORMAT, "version": VERSION, "net": asdict(self.net),
+                    "actor": self.actor.state_dict(), "meta": self.meta}, path)
+
+
+def load_policy(path: str | Path | None = None) -> Policy:
+    """Load a policy checkpoint (default: the shipped ``policies/checkpoints/adaptable.pt``)."""
+    path = Path(path) if path is not None else DEFAULT_CHECKPOINT
+    if not path.is_file():
+        raise PolicyLoadError(f"no policy checkpoint at {path}")
+    try:
+        d = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is a load error
+        raise PolicyLoadError(f"cannot read policy checkpoint {path}: {exc}") from None
+    if not isinstance(d, dict) or d.get("format") != FORMAT:
+        raise PolicyLoadError(f"{path} is not a prefnav policy checkpoint")
+    if d.get("version") != VERSION:
+        raise PolicyLoadError(f"{path}: policy format version {d.get('version')}, this code reads {VERSION}")
+    net = NetConfig(**d["net"])
+    actor = Actor(net)
+    actor.load_state_dict(d["actor"])
+    return Policy(actor, net, d.get("meta"))

@@ -1,0 +1,223 @@
+"""Algorithm 1: train one policy on randomised w (or a fixed w) with SAC and recurrent replay.
+
+Each of the E x N agents samples its own w from p_W at every episode start; each episode runs
+on a layout drawn from a pool of procedurally generated mazes and furnished rooms (never the
+evaluation layouts). The run checkpoints itself every few minutes and resumes from the
+checkpoint (network, optimiser and counters; the replay memory is refilled, not saved).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import pickle
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from policies.config import TrainConfig
+from policies.networks import Actor
+from policies.policy import Policy
+from policies.replay import SequenceReplay
+from policies.sac import SAC
+from sim import params as P
+from sim.bank import World
+from sim.env import NavEnv
+from sim.layout import make_layout
+
+POOL_VERSION = 1
+METRIC_FIELDS = ["wall_s", "env_steps", "updates", "episodes", "episode_return", "waypoints", "stops",
+                 "collisions", "loss_q", "loss_pi", "alpha", "entropy", "updates_per_s", "env_steps_per_s"]
+
+
+def training_world(cfg: TrainConfig, cache: Path | None = None, progress: bool = True) -> World:
+    """The layout pool: ``n_mazes`` mazes and ``n_rooms`` rooms, compiled once and cached."""
+    key = {"version": POOL_VERSION, "mazes": cfg.n_mazes, "rooms": cfg.n_rooms, "seed": cfg.seed}
+    if cache is not None and cache.is_file():
+        with cache.open("rb") as f:
+            stored = pickle.load(f)
+        if stored.get("key") == key:
+            return stored["world"]
+    names = [("maze", cfg.seed * 1000 + i) for i in range(cfg.n_mazes)]
+    names += [("room", cfg.seed * 1000 + i) for i in range(cfg.n_rooms)]
+    layouts = [make_layout(n, s) for n, s in tqdm(names, desc="layouts", disable=not progress)]
+    from sim.world import compile_layout
+
+    world = World.from_compiled([compile_layout(lay) for lay in tqdm(layouts, desc="compiling", disable=not progress)])
+    if cache is not None:
+        with cache.open("wb") as f:
+            pickle.dump({"key": key, "world": world}, f)
+    return world
+
+
+@dataclass
+class EpisodeStats:
+    ret: np.ndarray
+    waypoints: np.ndarray
+    stops: np.ndarray
+    collisions: np.ndarray
+
+    @classmethod
+    def zeros(cls, shape):
+        return cls(*(np.zeros(shape) for _ in range(4)))
+
+
+def _learning_curve(csv_path: Path, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(csv_path.open()))
+    rows = [r for r in rows if r["episode_return"] != ""]
+    if not rows:
+        return
+    x = np.array([float(r["updates"]) for r in rows])
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for ax, key, label in zip(axes, ("episode_return", "waypoints", "stops"),
+                              ("return per agent per episode", "waypoints per agent", "stops per agent")):
+        ax.plot(x, [float(r[key]) for r in rows], "-o", ms=3)
+        ax.set_xlabel("gradient updates")
+        ax.set_title(label)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = False,
+          progress: bool = True) -> Path:
+    """Train for ``minutes`` of wall time; returns the policy checkpoint path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    state_path = out / "train_state.pt"
+    torch.set_num_threads(cfg.torch_threads)
+    counters = {"env_steps": 0, "updates": 0, "episodes": 0, "wall_s": 0.0}
+    if resume and state_path.is_file():
+        saved = torch.load(state_path, map_location="cpu", weights_only=False)
+        cfg = TrainConfig.from_dict(saved["config"])
+    torch.manual_seed(cfg.seed)
+    sac = SAC(cfg)
+    resumed = False
+    if resume and state_path.is_file():
+        sac.load_state_dict(saved["sac"])
+        counters = saved["counters"]
+        resumed = True
+    (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+
+    world = training_world(cfg, cache=out / "layout_pool.pkl", progress=progress)
+    if cfg.fixed_params:
+        w_fixed = P.parse(cfg.fixed_params)
+        sampler = lambda rng, n: np.broadcast_to(w_fixed, (n, P.DIM)).copy()  # noqa: E731
+    else:
+        sampler = lambda rng, n: P.sample(rng, n)  # noqa: E731
+    run_seed = cfg.seed + 7 * counters["episodes"] + 1  # a resumed run sees fresh episodes
+    env = NavEnv(world, n_envs=cfg.n_envs, n_agents=cfg.n_agents, max_steps=cfg.episode_steps, seed=run_seed,
+                 layout_sampler=lambda rng: int(rng.integers(len(world))), params_sampler=sampler)
+    rng = np.random.default_rng(run_seed)
+    obs = env.reset()
+    S = cfg.n_envs * cfg.n_agents
+    seq_len = cfg.burn_in + cfg.train_len
+    replay = SequenceReplay(cfg.replay_steps, S, 26, P.DIM, 2, cfg.episode_steps)
+    hidden = torch.zeros(1, S, cfg.net.gru_hidden)
+    stats = EpisodeStats.zeros((cfg.n_envs, cfg.n_agents))
+    metrics_path = out / "metrics.csv"
+    new_file = not metrics_path.is_file() or not resumed
+    mf = metrics_path.open("w" if new_file else "a", newline="")
+    writer = csv.DictWriter(mf, fieldnames=METRIC_FIELDS)
+    if new_file:
+        writer.writeheader()
+    last_losses: dict[str, float] = {}
+    last_episode: dict[str, float] = {}
+    budget = minutes * 60.0
+    start = time.perf_counter()
+    last_ckpt = start
+    update_credit = 0.0
+    window = {"t": start, "updates": 0, "steps": 0}
+    rates = {"updates_per_s": 0.0, "env_steps_per_s": 0.0}
+    bar = tqdm(total=int(budget), unit="s", desc="train", disable=not progress,
+               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt}s {postfix}")
+
+    def checkpoint():
+        counters["wall_s"] += time.perf_counter() - checkpoint.mark
+        checkpoint.mark = time.perf_counter()
+        meta = {"name": "fixed-" + cfg.fixed_params if cfg.fixed_params else "adaptable",
+                "updates": counters["updates"], "env_steps": counters["env_steps"],
+                "train_wall_s": round(counters["wall_s"], 1), "fixed_params": cfg.fixed_params}
+        Policy(sac.actor, cfg.net, meta).save(out / "policy.pt")
+        torch.save({"config": cfg.to_dict(), "sac": sac.state_dict(), "counters": dict(counters)}, state_path)
+        mf.flush()
+        _learning_curve(metrics_path, out / "learning_curve.png")
+
+    checkpoint.mark = start
+    warm = (not resumed) and counters["env_steps"] < cfg.warmup_steps
+    steps_this_run = 0
+    while True:
+        now = time.perf_counter()
+        if now - start >= budget:
+            break
+        w_norm = P.normalize(env.w).reshape(S, P.DIM).astype(np.float32)
+        if warm and steps_this_run < cfg.warmup_steps:
+            action = rng.uniform(-1, 1, (S, 2))
+        else:
+            with torch.no_grad():
+                mu, log_std, hidden = sac.actor(torch.from_numpy(obs.reshape(S, 1, 26)),
+                                                torch.from_numpy(w_norm[:, None]), hidden)
+                action = Actor.sample(mu, log_std)[0][:, 0].numpy()
+        res = env.step(action.reshape(cfg.n_envs, cfg.n_agents, 2))
+        replay.add(obs.reshape(S, 26), w_norm, action, res.reward.reshape(S))
+        stats.ret += res.reward
+        stats.waypoints += res.parts["waypoint"]
+        stats.stops += res.stop & ~res.collision
+        stats.collisions += res.collision
+        if res.truncated.any():
+            done = np.repeat(res.truncated, cfg.n_agents)
+            hidden[:, torch.from_numpy(done)] = 0.0
+            tr = res.truncated
+            last_episode = {"episode_return": float(stats.ret[tr].mean()),
+                            "waypoints": float(stats.waypoints[tr].mean()),
+                            "stops": float(stats.stops[tr].mean()),
+                            "collisions": float(stats.collisions[tr].mean())}
+            for arr in (stats.ret, stats.waypoints, stats.stops, stats.collisions):
+                arr[tr] = 0.0
+            counters["episodes"] += int(tr.sum())
+            writer.writerow({"wall_s": round(counters["wall_s"] + time.perf_counter() - checkpoint.mark, 1),
+                             "env_steps": counters["env_steps"], "updates": counters["updates"],
+                             "episodes": counters["episodes"], **last_episode,
+                             **{k: last_losses.get(k, "") for k in ("loss_q", "loss_pi", "alpha", "entropy")},
+                             **rates})
+        obs = res.obs
+        counters["env_steps"] += 1
+        steps_this_run += 1
+        window["steps"] += 1
+
+        if replay.can_sample(seq_len) and steps_this_run > (cfg.warmup_steps if warm else seq_len + 1):
+            update_credit += cfg.updates_per_step
+            while update_credit >= 1.0:
+                batch = replay.sample(rng, cfg.batch_sequences, seq_len)
+                last_losses = sac.update(*batch)
+                counters["updates"] += 1
+                window["updates"] += 1
+                update_credit -= 1.0
+
+        if now - window["t"] >= 5.0:
+            dt = now - window["t"]
+            rates = {"updates_per_s": round(window["updates"] / dt, 2), "env_steps_per_s": round(window["steps"] / dt, 2)}
+            window = {"t": now, "updates": 0, "steps": 0}
+            bar.n = int(min(budget, now - start))
+            bar.set_postfix_str(
+                f"upd/s {rates['updates_per_s']:.1f} | updates {counters['updates']} | "
+                f"ret {last_episode.get('episode_return', math.nan):.1f} | "
+                f"wp {last_episode.get('waypoints', math.nan):.1f} | stops {last_episode.get('stops', math.nan):.1f}")
+            bar.refresh()
+        if now - last_ckpt >= cfg.checkpoint_minutes * 60.0:
+            checkpoint()
+            last_ckpt = now
+    checkpoint()
+    bar.close()
+    mf.close()
+    return out / "policy.pt"

@@ -1,0 +1,62 @@
+"""``prefnav train`` and ``prefnav evaluate``."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+app = typer.Typer()
+
+
+@app.command()
+def train(
+    out: Path = typer.Option(..., "--out", help="Run directory: checkpoints, metrics.csv, learning_curve.png."),
+    minutes: float = typer.Option(60.0, "--minutes", min=0.05, help="Wall-clock minutes to train in this run."),
+    fixed: Optional[str] = typer.Option(None, "--fixed", help="Train a fixed-w policy at this Table II baseline (e.g. mid_mid)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from OUT/train_state.pt."),
+    seed: int = typer.Option(0, "--seed"),
+    n_envs: Optional[int] = typer.Option(None, "--envs", min=1, help="Environments stepped together (default from the config)."),
+):
+    """Train the adaptable SAC+GRU policy (Algorithm 1), or a fixed-w one with --fixed."""
+    from policies.config import TrainConfig
+    from policies.train import train as run
+    from sim import params as P
+    from sim.errors import ParamsError
+
+    if fixed is not None:
+        if fixed not in P.BASELINES:
+            raise typer.BadParameter(f"{fixed!r} is not a Table II baseline ({', '.join(P.BASELINES)})", param_hint="--fixed")
+    if resume and not (out / "train_state.pt").is_file():
+        raise typer.BadParameter(f"nothing to resume: {out / 'train_state.pt'} does not exist", param_hint="--resume")
+    cfg = TrainConfig(seed=seed, fixed_params=fixed)
+    if n_envs is not None:
+        cfg.n_envs = n_envs
+    try:
+        path = run(cfg, out, minutes=minutes, resume=resume)
+    except ParamsError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--fixed") from None
+    typer.echo(f"policy checkpoint: {path}")
+
+
+@app.command()
+def evaluate(
+    out: Path = typer.Option(..., "--out", help="Directory for evaluation.md/json, table3.csv, adaptation.csv, evaluation.png."),
+    policy: Optional[Path] = typer.Option(None, "--policy", help="Policy checkpoint (default: the shipped policies/checkpoints/adaptable.pt)."),
+):
+    """Table III scores against the scripted controller and the adaptation table (SPEC §6)."""
+    from tqdm import tqdm
+
+    from policies.evaluate import evaluate as run, wins, write_report
+    from policies.policy import PolicyLoadError, load_policy
+
+    try:
+        pol = load_policy(policy)
+    except PolicyLoadError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--policy") from None
+    bar = tqdm(total=4, desc="evaluate", unit="env")
+    ev = run(pol, progress=lambda env: (bar.set_postfix_str(env), bar.update(1)))
+    bar.close()
+    write_report(ev, out, title=pol.name)
+    typer.echo((out / "evaluation.md").read_text())
+    typer.echo(f"policy beats scripted in {wins(ev)} of 9 cells per environment")

@@ -1,0 +1,95 @@
+"""``prefnav serve`` and ``prefnav study create``."""
+from __future__ import annotations
+
+from typing import Optional
+
+import typer
+
+app = typer.Typer()
+
+
+def _settings(**overrides):
+    from server.config import Settings
+
+    return Settings(**{k: v for k, v in overrides.items() if v is not None})
+
+
+@app.command()
+def serve(
+    host: Optional[str] = typer.Option(None, "--host", help="API host (PREFNAV_HOST, default 127.0.0.1)."),
+    port: Optional[int] = typer.Option(None, "--port", help="API port (PREFNAV_PORT, default 8000)."),
+    demo: bool = typer.Option(False, "--demo", help="Create a demo study (5 participants) if there is none."),
+):
+    """Run the study server: migrations, REST API, background worker."""
+    import uvicorn
+    from sqlalchemy import select
+
+    from server.app import create_app
+    from server.models import Study
+    from server.services import create_study
+
+    settings = _settings(host=host, port=port)
+    app_ = create_app(settings)
+    if demo:
+        with app_.state.db.session() as s:
+            if s.scalars(select(Study)).first() is None:
+                study, tokens = create_study(s, "demo: cafe drink delivery", ["alice", "bob", "carol", "dave", "erin"])
+                typer.echo(f"demo study {study.id} created; participant links:")
+                for name, tok in tokens:
+                    typer.echo(f"  {name:>6}: {settings.base_url}/p/{tok}")
+    source = "PREFNAV_ADMIN_TOKEN" if settings.admin_token else (
+        "printed above (first start)" if app_.state.admin_token_generated else "generated at first start (only its hash is stored; set PREFNAV_ADMIN_TOKEN to replace it)")
+    typer.echo(f"prefnav: API on {settings.base_url}/api (docs {settings.base_url}/docs); admin token: {source}; "
+               f"database {settings.url}")
+    uvicorn.run(app_, host=settings.host, port=settings.port, log_level="info")
+
+
+study_app = typer.Typer(help="Create and inspect studies (same service code as the REST API).")
+
+
+@study_app.command("create")
+def study_create(
+    name: str = typer.Option(..., "--name", help="Study name."),
+    participants: str = typer.Option(..., "--participants", help="Comma-separated participant names."),
+    iterations: Optional[int] = typer.Option(None, "--iterations", min=1, max=50),
+    pairs: Optional[int] = typer.Option(None, "--pairs", min=1, max=20, help="Pairs per participant per iteration."),
+    steps: Optional[int] = typer.Option(None, "--steps", min=10, max=2000),
+    agents: Optional[int] = typer.Option(None, "--agents", min=1, max=20),
+    validation: Optional[int] = typer.Option(None, "--validation", min=0, max=50, help="Validation judgements per participant."),
+    seed: Optional[int] = typer.Option(None, "--seed", min=0),
+    controller: Optional[str] = typer.Option(None, "--controller", help="policy or scripted."),
+):
+    """Create a study; prints each participant's link (tokens are shown only now)."""
+    from pydantic import ValidationError
+
+    from server.db import Database
+    from server.errors import ServiceError
+    from server.migrate import upgrade
+    from server.schemas import StudyCreate
+    from server.services import create_study
+
+    settings = _settings()
+    names = [p.strip() for p in participants.split(",")]
+    try:
+        body = StudyCreate(name=name, participants=names, iterations=iterations, pairs_per_participant=pairs,
+                           steps=steps, agents=agents, validation_per_participant=validation, seed=seed,
+                           controller=controller)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise typer.BadParameter(err["msg"], param_hint="--" + str(err["loc"][0]).replace("_", "-")) from None
+    upgrade(settings.url)
+    db = Database(settings.url)
+    try:
+        with db.session() as s:
+            study, tokens = create_study(s, body.name, body.participants,
+                                         **body.model_dump(exclude={"name", "participants"}, exclude_none=True))
+    except ServiceError as exc:
+        raise typer.BadParameter(exc.message) from None
+    typer.echo(f"study {study.id} '{study.name}' created (iteration 1 renders when the server runs)")
+    for n, t in tokens:
+        typer.echo(f"  {n}: {settings.base_url}/p/{t}")
+    src = "PREFNAV_ADMIN_TOKEN" if settings.admin_token else "the token `prefnav serve` printed at its first start"
+    typer.echo(f"experimenter API: {settings.base_url}/api, admin token from {src}")
+
+
+app.add_typer(study_app, name="study")

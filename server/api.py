@@ -1,0 +1,188 @@
+"""REST routes: thin; authentication as dependencies, all logic in :mod:`server.services`."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Query as Q, Request
+from fastapi.responses import Response
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from server import services as svc
+from server.models import Participant, Query, Study, Trajectory as TrajRow
+from server.render import participant_view
+from server.schemas import NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn, VoteOut
+from server.security import token_matches
+from sim.trajectory import Trajectory
+
+bearer = HTTPBearer(auto_error=False, description="Admin token or a participant's token")
+
+
+def get_session(request: Request):
+    with request.app.state.db.session() as s:
+        yield s
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
+Creds = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
+
+
+def _unauthorised() -> HTTPException:
+    return HTTPException(401, "missing bearer token", headers={"WWW-Authenticate": "Bearer"})
+
+
+def require_admin(request: Request, session: SessionDep, creds: Creds) -> None:
+    if creds is None:
+        raise _unauthorised()
+    stored = svc.admin_token_hash(session, request.app.state.settings.admin_token)
+    if stored is None or not token_matches(creds.credentials, stored):
+        raise HTTPException(403, "not the experimenter's token")
+
+
+def require_participant(session: SessionDep, creds: Creds) -> Participant:
+    if creds is None:
+        raise _unauthorised()
+    p = svc.participant_by_token(session, creds.credentials)
+    if p is None:
+        raise HTTPException(403, "not a participant token of any study")
+    return p
+
+
+AdminDep = Annotated[None, Depends(require_admin)]
+ParticipantDep = Annotated[Participant, Depends(require_participant)]
+
+router = APIRouter(prefix="/api")
+
+
+@router.get("/health", tags=["meta"])
+def health(session: SessionDep) -> dict:
+    session.execute(select(1))
+    return {"status": "ok"}
+
+
+# ---------------------------------------------------------------- experimenter
+
+@router.post("/studies", status_code=201, response_model=StudyCreated, tags=["experimenter"])
+def create_study(body: StudyCreate, request: Request, session: SessionDep, _: AdminDep):
+    overrides = body.model_dump(exclude={"name", "participants"}, exclude_none=True)
+    if body.optimizer is not None:
+        overrides["optimizer"] = body.optimizer.model_dump(exclude_none=True)
+    study, tokens = svc.create_study(session, body.name, body.participants, **overrides)
+    request.app.state.notify()
+    base = request.app.state.settings.base_url
+    return {"id": study.id, "name": study.name, "state": study.state, "settings": study.settings,
+            "participants": [{"name": n, "token": t, "url": f"{base}/p/{t}"} for n, t in tokens]}
+
+
+@router.get("/studies", response_model=list[StudyStatus], tags=["experimenter"])
+def list_studies(session: SessionDep, _: AdminDep):
+    return [svc.status(session, s) for s in session.scalars(select(Study).order_by(Study.id)).all()]
+
+
+@router.get("/studies/{study_id}", response_model=StudyStatus, tags=["experimenter"])
+def get_study(study_id: int, session: SessionDep, _: AdminDep):
+    return svc.status(session, svc.get_study(session, study_id))
+
+
+@router.post("/studies/{study_id}/iterations", response_model=StudyStatus, tags=["experimenter"])
+def start_iteration(study_id: int, session: SessionDep, _: AdminDep):
+    return svc.status(session, svc.start_iteration(session, study_id))
+
+
+@router.get("/studies/{study_id}/iterations/{k}", tags=["experimenter"])
+def get_iteration(study_id: int, k: int, session: SessionDep, _: AdminDep) -> dict:
+    study = svc.get_study(session, study_id)
+    kind = svc.VALIDATION if k == study.settings["iterations"] + 1 else svc.OPTIMIZE
+    qs = session.scalars(select(Query).where(Query.study_id == study.id, Query.kind == kind, Query.iteration == k)
+                         .order_by(Query.index)).all()
+    if not qs:
+        raise HTTPException(404, f"iteration {k} of study {study_id} has no queries (yet)")
+    out = []
+    for q in qs:
+        a, b = svc.sides(q)
+        out.append({"query_id": q.id, "index": q.index, "participant": q.participant.name, "w1": q.w1, "w2": q.w2,
+                    "first_is_a": q.first_is_a, "env_seed": q.env_seed, "trajectory_A": a, "trajectory_B": b,
+                    "choice": q.vote.choice if q.vote else None})
+    return {"study_id": study.id, "iteration": k, "kind": kind, "queries": out}
+
+
+@router.post("/studies/{study_id}/validation", response_model=StudyStatus, tags=["experimenter"])
+def start_validation(study_id: int, request: Request, session: SessionDep, _: AdminDep):
+    st = svc.start_validation(session, study_id)
+    request.app.state.notify()
+    return svc.status(session, st)
+
+
+@router.get("/studies/{study_id}/summary", tags=["experimenter"])
+def summary(study_id: int, session: SessionDep, _: AdminDep) -> dict:
+    return svc.summary(session, svc.get_study(session, study_id))
+
+
+@router.get("/studies/{study_id}/export", tags=["experimenter"])
+def export(study_id: int, session: SessionDep, _: AdminDep, format: Literal["json", "csv"] = Q("json")):
+    study = svc.get_study(session, study_id)
+    votes = svc.export_votes(session, study)
+    if format == "json":
+        body = {"study": {"id": study.id, "name": study.name, "settings": study.settings, "w_best": study.w_best},
+                "votes": votes, "validation": svc.validation_result(session, study)}
+        return Response(json.dumps(body, indent=1), media_type="application/json",
+                        headers={"Content-Disposition": f'attachment; filename="study-{study.id}.json"'})
+    buf = io.StringIO()
+    cols = ["query_id", "kind", "iteration", "index", "participant", "choice", "first_is_a", "env_seed",
+            *[f"w_A_{n}" for n in svc.P.NAMES], *[f"w_B_{n}" for n in svc.P.NAMES], "shown_at", "voted_at", "request_id"]
+    wr = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
+    wr.writeheader()
+    for v in votes:
+        row = dict(v)
+        row.update({f"w_A_{n}": x for n, x in zip(svc.P.NAMES, v["w_A"])})
+        row.update({f"w_B_{n}": x for n, x in zip(svc.P.NAMES, v["w_B"])})
+        wr.writerow(row)
+    return Response(buf.getvalue(), media_type="text/csv",
+                    headers={"Content-Disposition": f'attachment; filename="study-{study.id}.csv"'})
+
+
+@router.get("/trajectories/{traj_id}", tags=["experimenter"])
+def get_trajectory(traj_id: int, session: SessionDep, _: AdminDep) -> dict:
+    row = session.get(TrajRow, traj_id)
+    if row is None:
+        raise HTTPException(404, f"no trajectory with id {traj_id}")
+    view = participant_view(Trajectory.from_bytes(row.data))
+    return {"id": row.id, "study_id": row.study_id, "w": row.w, "env_seed": row.env_seed,
+            "controller": row.controller, **view}
+
+
+# ---------------------------------------------------------------- participant
+
+def _side(session: Session, traj_id: int) -> dict:
+    row = session.get(TrajRow, traj_id)
+    return {"trajectory_id": row.id, **participant_view(Trajectory.from_bytes(row.data))}
+
+
+def next_payload(session: Session, participant: Participant) -> dict:
+    nxt = svc.next_for(session, participant)
+    if nxt["status"] != "pair":
+        return {"status": nxt["status"], "message": nxt["message"]}
+    q = nxt["query"]
+    a, b = svc.sides(q)
+    return {"status": "pair", "query_id": q.id, "kind": q.kind, "iteration": q.iteration,
+            "pair_number": nxt["pair_number"], "pairs_this_round": nxt["pairs_this_round"],
+            "watch_to_vote": bool(participant.study.settings.get("watch_to_vote", True)),
+            "A": _side(session, a), "B": _side(session, b)}
+
+
+@router.get("/me/next", response_model=NextOut, tags=["participant"])
+def me_next(session: SessionDep, me: ParticipantDep):
+    return next_payload(session, me)
+
+
+@router.post("/me/votes", response_model=VoteOut, tags=["participant"])
+def me_vote(body: VoteIn, request: Request, session: SessionDep, me: ParticipantDep):
+    vote, replayed = svc.cast_vote(session, me, body.query_id, body.choice, body.request_id)
+    session.commit()  # acknowledged only once committed
+    request.app.state.notify()
+    return {"vote_id": vote.id, "query_id": vote.query_id, "choice": vote.choice, "replayed": replayed,
+            "created_at": vote.created_at}

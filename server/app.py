@@ -1,0 +1,60 @@
+"""The FastAPI application: settings, migrations at start, the worker, routes and pages."""
+from __future__ import annotations
+
+import logging
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import JSONResponse
+
+from server.api import router
+from server.config import Settings, get_settings
+from server.db import Database
+from server.errors import ServiceError
+from server.migrate import upgrade
+from server.render import Renderer
+from server.services import ensure_admin_token
+from server.worker import Worker
+
+log = logging.getLogger("prefnav.server")
+FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
+
+
+def create_app(settings: Settings | None = None, start_worker: bool = True) -> FastAPI:
+    settings = settings or get_settings()
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    upgrade(settings.url)
+    db = Database(settings.url)
+    with db.session() as s:
+        fresh = ensure_admin_token(s, settings.admin_token)
+    if fresh:
+        # Printed once: only its hash is stored.
+        print(f"prefnav: generated admin token (shown once, keep it): {fresh}", flush=True)
+    renderer = Renderer(settings.controller, settings.policy)
+    worker = Worker(db, renderer, attempts=settings.job_attempts, poll_s=settings.worker_poll_s)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        if start_worker:
+            worker.start()
+        yield
+        worker.shutdown()
+        db.engine.dispose()
+
+    app = FastAPI(title="prefnav study server", version="0.1.0", lifespan=lifespan,
+                  description="Preference studies for adaptable robot navigation (Choi et al., ICRA 2020).")
+    app.state.settings, app.state.db, app.state.worker = settings, db, worker
+    app.state.admin_token_generated = fresh
+    app.state.notify = worker.notify
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
+                           allow_headers=["Authorization", "Content-Type"])
+
+    @app.exception_handler(ServiceError)
+    async def _service_error(request: Request, exc: ServiceError):
+        return JSONResponse({"detail": exc.message, **exc.extra}, status_code=exc.status_code)
+
+    app.include_router(router)
+    return app

@@ -1,0 +1,133 @@
+"""Pydantic schemas of the REST API (request bodies are validated: 422 names the field)."""
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+Name = Field(min_length=1, max_length=100)
+
+
+class OptimizerSettings(BaseModel):
+    """Algorithm 2 hyperparameters (paper defaults when omitted). N_query = participants x pairs."""
+
+    model_config = ConfigDict(extra="forbid")
+    n_top: int | None = Field(None, ge=1, le=1000)
+    n_update: int | None = Field(None, ge=1, le=100_000)
+    n_sample: int | None = Field(None, ge=1, le=100_000)
+    n_forward: int | None = Field(None, ge=2, le=1000)
+
+
+class StudyCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(min_length=1, max_length=200)
+    participants: list[str] = Field(min_length=1, max_length=100)
+    layout: Literal["cafe", "structured", "unstructured", "mixed"] | None = None
+    agents: int | None = Field(None, ge=1, le=20)
+    steps: int | None = Field(None, ge=10, le=2000)
+    pairs_per_participant: int | None = Field(None, ge=1, le=20)
+    iterations: int | None = Field(None, ge=1, le=50)
+    validation_per_participant: int | None = Field(None, ge=0, le=50)
+    seed: int | None = Field(None, ge=0, le=2**31 - 1)
+    auto_advance: bool | None = None
+    watch_to_vote: bool | None = Field(None, description="Vote buttons enabled only after both runs were watched.")
+    controller: Literal["policy", "scripted"] | None = None
+    optimizer: OptimizerSettings | None = None
+
+    @field_validator("participants")
+    @classmethod
+    def _names(cls, v: list[str]) -> list[str]:
+        names = [n.strip() for n in v]
+        if any(not n or len(n) > 100 for n in names):
+            raise ValueError("each participant name must have 1-100 characters")
+        if len(set(names)) != len(names):
+            raise ValueError("participant names must be unique")
+        return names
+
+
+class ParticipantLink(BaseModel):
+    name: str
+    token: str
+    url: str
+
+
+class StudyCreated(BaseModel):
+    id: int
+    name: str
+    state: str
+    participants: list[ParticipantLink]
+    settings: dict
+
+
+class Progress(BaseModel):
+    name: str
+    assigned: int
+    voted: int
+
+
+class JobStatus(BaseModel):
+    kind: str
+    iteration: int
+    status: str
+    attempts: int
+    error: str | None
+    progress: float
+
+
+class StudyStatus(BaseModel):
+    id: int
+    name: str
+    state: str
+    iteration: int
+    iterations: int
+    prepared: int
+    next_action: str
+    progress: list[Progress]
+    job: JobStatus | None
+    settings: dict
+    w_best: list[float] | None
+    created_at: datetime
+
+
+class VoteIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    query_id: int = Field(ge=1)
+    choice: Literal["A", "B"]
+    request_id: str = Field(min_length=1, max_length=100)
+
+
+class VoteOut(BaseModel):
+    vote_id: int
+    query_id: int
+    choice: str
+    replayed: bool
+    created_at: datetime
+
+
+class Side(BaseModel):
+    trajectory_id: int
+    layout: str
+    steps: int
+    n_agents: int
+    dt: float
+    poses: list
+    stop: list
+    overlay: dict
+
+
+class NextOut(BaseModel):
+    status: Literal["pair", "waiting", "done"]
+    message: str | None = None
+    query_id: int | None = None
+    kind: str | None = None
+    iteration: int | None = None
+    pair_number: int | None = None
+    pairs_this_round: int | None = None
+    watch_to_vote: bool | None = None
+    A: Side | None = None
+    B: Side | None = None
+
+
+class ErrorOut(BaseModel):
+    detail: str

@@ -1,0 +1,371 @@
+"""Study service: every domain rule and every database write, shared by the REST routes,
+the CLI, the background worker and the participant UI.
+
+State machine of a study (persisted in ``Study.state``)::
+
+    draft --start--> collecting(1) --last vote--> training(1) --job--> ready(2) --start--> collecting(2)
+    ... training(K) --job--> ready (all iterations done) --validation--> validating --last vote--> done
+
+``Study.prepared`` is the last iteration whose queries are rendered (a background job renders
+iteration 1 right after creation, iteration k+1 during training k). Any other move raises
+:class:`Conflict` carrying the current state.
+"""
+from __future__ import annotations
+
+from datetime import datetime, timezone
+
+import numpy as np
+from scipy.stats import binomtest
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from server.config import StudyDefaults
+from server.errors import Conflict, InvalidInput, NotFound
+from server.models import AppSecret, Job, OptimizerState, Participant, Query, Study, Vote, utcnow
+from server.security import hash_token, new_token
+from sim import params as P
+
+OPTIMIZE, VALIDATION = "optimize", "validation"
+ADMIN_KEY = "admin_token_hash"
+
+
+# ---------------------------------------------------------------- admin token
+
+def ensure_admin_token(session: Session, configured: str | None) -> str | None:
+    """Return a newly generated admin token (to print once), or None when one exists/is configured."""
+    if configured:
+        return None
+    if session.get(AppSecret, ADMIN_KEY) is not None:
+        return None
+    token = new_token()
+    session.add(AppSecret(key=ADMIN_KEY, value=hash_token(token)))
+    session.flush()
+    return token
+
+
+def admin_token_hash(session: Session, configured: str | None) -> str | None:
+    if configured:
+        return hash_token(configured)
+    row = session.get(AppSecret, ADMIN_KEY)
+    return row.value if row else None
+
+
+# ---------------------------------------------------------------- studies
+
+def study_settings(overrides: dict) -> dict:
+    """Complete, validated settings of a new study (defaults + overrides)."""
+    d = StudyDefaults().model_dump()
+    d.update({"seed": 0, "auto_advance": False, "controller": None, "watch_to_vote": True, "optimizer": {}})
+    d.update({k: v for k, v in overrides.items() if v is not None})
+    return d
+
+
+def optimizer_config(settings: dict, n_participants: int):
+    from preference import PreferenceConfig
+
+    cfg = dict(settings.get("optimizer") or {})
+    cfg["n_query"] = n_participants * int(settings["pairs_per_participant"])
+    cfg["n_top"] = int(cfg.get("n_top", 10))
+    return PreferenceConfig(**cfg)
+
+
+def create_study(session: Session, name: str, participants: list[str], **overrides) -> tuple[Study, list[tuple[str, str]]]:
+    """Create a study and its participants; queue the rendering of iteration 1.
+
+    Returns the study and ``(name, token)`` pairs: the only time tokens exist in clear.
+    """
+    names = [p.strip() for p in participants]
+    if not names or any(not n for n in names):
+        raise InvalidInput("participants must be a non-empty list of non-empty names", field="participants")
+    if len(set(names)) != len(names):
+        raise InvalidInput("participant names must be unique", field="participants")
+    settings = study_settings(overrides)
+    try:
+        optimizer_config(settings, len(names))
+    except ValueError as exc:
+        raise InvalidInput(f"optimizer settings: {exc}", field="optimizer") from None
+    study = Study(name=name, state="draft", iteration=0, prepared=0, settings=settings)
+    session.add(study)
+    session.flush()
+    tokens = []
+    for pos, n in enumerate(names):
+        tok = new_token()
+        session.add(Participant(study_id=study.id, name=n, position=pos, token_hash=hash_token(tok)))
+        tokens.append((n, tok))
+    session.add(Job(study_id=study.id, kind="prepare", iteration=1))
+    session.flush()
+    return study, tokens
+
+
+def get_study(session: Session, study_id: int, lock: bool = False) -> Study:
+    stmt = select(Study).where(Study.id == study_id)
+    if lock:
+        stmt = stmt.with_for_update()
+    study = session.scalars(stmt).first()
+    if study is None:
+        raise NotFound(f"no study with id {study_id}")
+    return study
+
+
+def _conflict(study: Study, message: str) -> Conflict:
+    return Conflict(message, state=study.state, iteration=study.iteration)
+
+
+def start_iteration(session: Session, study_id: int) -> Study:
+    """Open the next iteration for votes (its queries must be rendered)."""
+    study = get_study(session, study_id, lock=True)
+    total = study.settings["iterations"]
+    if study.state not in ("draft", "ready"):
+        raise _conflict(study, f"cannot start an iteration while the study is {study.state}")
+    if study.iteration >= total:
+        raise _conflict(study, f"all {total} iterations are done; start the validation")
+    nxt = study.iteration + 1
+    if study.prepared < nxt:
+        raise _conflict(study, f"iteration {nxt} is still being rendered; try again when the job is done")
+    study.iteration = nxt
+    study.state = "collecting"
+    session.flush()
+    return study
+
+
+def start_validation(session: Session, study_id: int) -> Study:
+    study = get_study(session, study_id, lock=True)
+    total = study.settings["iterations"]
+    if study.state != "ready" or study.iteration < total or study.w_best is None:
+        raise _conflict(study, f"validation starts after all {total} iterations are trained")
+    if int(study.settings["validation_per_participant"]) < 1:
+        raise _conflict(study, "this study has no validation judgements (validation_per_participant = 0)")
+    study.state = "validating"
+    session.add(Job(study_id=study.id, kind="validation", iteration=total + 1))
+    session.flush()
+    return study
+
+
+# ---------------------------------------------------------------- participants
+
+def participant_by_token(session: Session, token: str) -> Participant | None:
+    return session.scalars(select(Participant).where(Participant.token_hash == hash_token(token))).first()
+
+
+def _open_queries(session: Session, study: Study):
+    """Queries participants may answer now."""
+    if study.state == "collecting":
+        return Query.kind == OPTIMIZE, Query.iteration == study.iteration
+    if study.state == "validating":
+        return Query.kind == VALIDATION, Query.iteration == study.settings["iterations"] + 1
+    return None
+
+
+def next_for(session: Session, participant: Participant) -> dict:
+    """The participant's next unanswered pair, or a waiting / done status."""
+    study = participant.study
+    if study.state == "done":
+        return {"status": "done", "message": "Done, thank you! All judgements of this study are in."}
+    cond = _open_queries(session, study)
+    if cond is None:
+        return {"status": "waiting", "message": "Waiting for the next round; this page updates by itself."}
+    mine = session.scalars(select(Query).where(Query.study_id == study.id, Query.participant_id == participant.id,
+                                               *cond).order_by(Query.index)).all()
+    pending = [q for q in mine if q.vote is None]
+    if not pending:
+        return {"status": "waiting", "message": "Thank you! Waiting for the others to finish this round."}
+    q = pending[0]
+    if q.shown_at is None:
+        q.shown_at = utcnow()
+        session.flush()
+    return {"status": "pair", "query": q, "pair_number": len(mine) - len(pending) + 1, "pairs_this_round": len(mine),
+            "kind": q.kind, "iteration": q.iteration}
+
+
+def sides(q: Query) -> tuple[int, int]:
+    """Trajectory ids shown as A and B."""
+    return (q.traj1_id, q.traj2_id) if q.first_is_a else (q.traj2_id, q.traj1_id)
+
+
+def cast_vote(session: Session, participant: Participant, query_id: int, choice: str, request_id: str) -> tuple[Vote, bool]:
+    """Store a vote; returns ``(vote, replayed)``. Idempotent per ``request_id``.
+
+    The last vote of an iteration moves the study to training and queues the job in the same
+    transaction, so an acknowledged vote and its consequence are committed together.
+    """
+    if choice not in ("A", "B"):
+        raise InvalidInput("choice must be 'A' or 'B'", field="choice")
+    existing = session.scalars(select(Vote).where(Vote.participant_id == participant.id,
+                                                  Vote.request_id == request_id)).first()
+    if existing is not None:
+        if existing.query_id != query_id or existing.choice != choice:
+            raise Conflict("this request_id was already used for a different vote",
+                           query_id=existing.query_id, choice=existing.choice)
+        return existing, True
+    study = get_study(session, participant.study_id, lock=True)
+    q = session.get(Query, query_id)
+    if q is None or q.participant_id != participant.id:
+        raise NotFound(f"no query {query_id} assigned to you")
+    if q.vote is not None:
+        if q.vote.choice == choice:
+            return q.vote, True
+        raise Conflict(f"query {query_id} already has the vote {q.vote.choice}", choice=q.vote.choice)
+    cond = _open_queries(session, study)
+    is_open = cond is not None and session.scalar(select(func.count()).select_from(Query).where(Query.id == q.id, *cond))
+    if not is_open:
+        raise _conflict(study, f"query {query_id} is not open for votes")
+    vote = Vote(query_id=q.id, participant_id=participant.id, choice=choice, request_id=request_id)
+    session.add(vote)
+    try:
+        session.flush()
+    except IntegrityError:
+        session.rollback()
+        raise Conflict("a concurrent vote on this query or with this request_id won; fetch it again") from None
+    remaining = session.scalar(select(func.count()).select_from(Query).outerjoin(Vote, Vote.query_id == Query.id)
+                               .where(Query.study_id == study.id, *cond, Vote.id.is_(None)))
+    if remaining == 0:
+        if study.state == "collecting":
+            study.state = "training"
+            session.add(Job(study_id=study.id, kind="train", iteration=study.iteration))
+        else:
+            study.state = "done"
+    session.flush()
+    return vote, False
+
+
+# ---------------------------------------------------------------- reading
+
+def _winner_loser(q: Query) -> tuple[list, list]:
+    a_is_1 = q.first_is_a
+    chose_1 = (q.vote.choice == "A") == a_is_1
+    return (q.w1, q.w2) if chose_1 else (q.w2, q.w1)
+
+
+def preferences_of(session: Session, study_id: int, iteration: int) -> list[tuple[list, list]]:
+    qs = session.scalars(select(Query).where(Query.study_id == study_id, Query.kind == OPTIMIZE,
+                                             Query.iteration == iteration).order_by(Query.index)).all()
+    return [_winner_loser(q) for q in qs if q.vote is not None]
+
+
+def latest_job(session: Session, study_id: int) -> Job | None:
+    return session.scalars(select(Job).where(Job.study_id == study_id).order_by(Job.id.desc())).first()
+
+
+def status(session: Session, study: Study) -> dict:
+    """State, progress per participant of the open round, job status, next action."""
+    cond = _open_queries(session, study)
+    progress = []
+    for p in study.participants:
+        if cond is None:
+            progress.append({"name": p.name, "assigned": 0, "voted": 0})
+            continue
+        qs = session.scalars(select(Query).where(Query.participant_id == p.id, *cond)).all()
+        progress.append({"name": p.name, "assigned": len(qs), "voted": sum(q.vote is not None for q in qs)})
+    job = latest_job(session, study.id)
+    total = study.settings["iterations"]
+    if study.state in ("draft", "ready") and study.iteration < total:
+        nxt = "start_iteration" if study.prepared > study.iteration else "wait_for_render"
+    elif study.state == "ready":
+        nxt = "start_validation"
+    else:
+        nxt = {"collecting": "wait_for_votes", "training": "wait_for_training", "validating": "wait_for_votes",
+               "done": "none"}.get(study.state, "none")
+    return {
+        "id": study.id, "name": study.name, "state": study.state, "iteration": study.iteration,
+        "iterations": total, "prepared": study.prepared, "next_action": nxt, "progress": progress,
+        "job": None if job is None else {"kind": job.kind, "iteration": job.iteration, "status": job.status,
+                                         "attempts": job.attempts, "error": job.error, "progress": job.progress},
+        "settings": study.settings, "w_best": study.w_best, "created_at": study.created_at,
+    }
+
+
+def validation_result(session: Session, study: Study) -> dict | None:
+    qs = session.scalars(select(Query).where(Query.study_id == study.id, Query.kind == VALIDATION)).all()
+    if not qs:
+        return None
+    voted = [q for q in qs if q.vote is not None]
+    k = sum(_winner_loser(q)[0] == q.w1 for q in voted)  # w1 is w_best in validation queries
+    n = len(voted)
+    if n == 0:
+        return {"k": 0, "n": 0, "total": len(qs), "ci95": None}
+    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return {"k": k, "n": n, "total": len(qs), "rate": k / n, "ci95": [float(ci.low), float(ci.high)]}
+
+
+def load_optimizer(session: Session, study: Study, iteration: int | None = None):
+    """The Algorithm 2 driver as stored after ``iteration`` (default: the latest)."""
+    import io
+
+    import torch
+
+    from preference import PreferenceOptimizer
+
+    stmt = select(OptimizerState).where(OptimizerState.study_id == study.id)
+    if iteration is not None:
+        stmt = stmt.where(OptimizerState.iteration == iteration)
+    row = session.scalars(stmt.order_by(OptimizerState.iteration.desc())).first()
+    if row is None:
+        return None, None
+    state = torch.load(io.BytesIO(row.state), map_location="cpu", weights_only=False)
+    return PreferenceOptimizer.from_state_dict(state), row
+
+
+def summary(session: Session, study: Study) -> dict:
+    opt, row = load_optimizer(session, study)
+    candidates = []
+    if opt is not None and len(opt.d_params):
+        W = opt.d_params
+        mu, sd = opt.mean_std(W)
+        queried = {}
+        for q in session.scalars(select(Query).where(Query.study_id == study.id, Query.kind == OPTIMIZE)).all():
+            for w in (q.w1, q.w2):
+                key = tuple(np.round(w, 9))
+                queried[key] = queried.get(key, 0) + 1
+        for w, m, s in zip(W, mu, sd):
+            candidates.append({"w": [float(x) for x in w], "mu": float(m), "sigma": float(s),
+                               "times_queried": queried.get(tuple(np.round(w, 9)), 0)})
+        candidates.sort(key=lambda c: -c["mu"])
+    votes_per = {p.name: 0 for p in study.participants}
+    agree = total = 0
+    for q in session.scalars(select(Query).where(Query.study_id == study.id)).all():
+        if q.vote is None:
+            continue
+        votes_per[q.participant.name] += 1
+        if opt is not None and q.kind == OPTIMIZE:
+            win, lose = _winner_loser(q)
+            mu2, _ = opt.mean_std(np.array([win, lose]))
+            agree += int(mu2[0] > mu2[1])
+            total += 1
+    history = [{"iteration": r.iteration, "w_best": r.best_w, "mu": r.best_mu}
+               for r in session.scalars(select(OptimizerState).where(OptimizerState.study_id == study.id)
+                                        .order_by(OptimizerState.iteration)).all() if r.iteration > 0]
+    return {
+        "id": study.id, "state": study.state, "iteration": study.iteration, "candidates": candidates,
+        "w_best": study.w_best or (None if row is None or row.iteration == 0 else row.best_w),
+        "param_names": list(P.NAMES), "votes_per_participant": votes_per,
+        "model_agreement": None if total == 0 else {"agree": agree, "of": total, "rate": agree / total},
+        "history": history, "validation": validation_result(session, study),
+    }
+
+
+def export_votes(session: Session, study: Study) -> list[dict]:
+    rows = []
+    qs = session.scalars(select(Query).where(Query.study_id == study.id).order_by(Query.kind, Query.iteration, Query.index)).all()
+    for q in qs:
+        if q.vote is None:
+            continue
+        w_a, w_b = (q.w1, q.w2) if q.first_is_a else (q.w2, q.w1)
+        win, _ = _winner_loser(q)
+        rows.append({
+            "query_id": q.id, "kind": q.kind, "iteration": q.iteration, "index": q.index,
+            "participant": q.participant.name, "choice": q.vote.choice, "w_A": w_a, "w_B": w_b,
+            "w_winner": win, "first_is_a": q.first_is_a, "env_seed": q.env_seed,
+            "trajectory_A": sides(q)[0], "trajectory_B": sides(q)[1],
+            "shown_at": _iso(q.shown_at), "voted_at": _iso(q.vote.created_at), "request_id": q.vote.request_id,
+        })
+    return rows
+
+
+def _iso(t: datetime | None) -> str | None:
+    if t is None:
+        return None
+    if t.tzinfo is None:
+        t = t.replace(tzinfo=timezone.utc)
+    return t.isoformat()
+

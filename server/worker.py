@@ -1,0 +1,233 @@
+"""Background jobs: render an iteration's pairs, retrain the utility net, render validation.
+
+One worker thread per server process claims pending jobs from the database (the source of
+truth), so a restart resumes whatever was pending or running. Each job writes its results in
+one final transaction and first checks what an earlier, interrupted attempt already stored,
+so running a job twice is harmless. Failures are recorded on the job and retried up to
+``job_attempts`` times; after that the job is ``failed`` and the study status shows why.
+"""
+from __future__ import annotations
+
+import io
+import logging
+import threading
+import time
+import traceback
+
+import numpy as np
+import torch
+from sqlalchemy import select, update
+
+from server.db import Database
+from server.models import Job, OptimizerState, Participant, Query, Study, Trajectory, utcnow
+from server.render import Renderer
+from server.services import OPTIMIZE, VALIDATION, load_optimizer, optimizer_config, preferences_of
+from sim import params as P
+
+log = logging.getLogger("prefnav.worker")
+
+
+def env_seed(study: Study, kind: str, iteration: int, index: int) -> int:
+    """Deterministic, distinct env seed per query (validation: a fresh one per judgement)."""
+    base = int(study.settings.get("seed", 0)) * 1_000_003
+    return base + (500_000 if kind == VALIDATION else 0) + iteration * 1000 + index
+
+
+def _serialise(opt) -> bytes:
+    buf = io.BytesIO()
+    torch.save(opt.state_dict(), buf)
+    return buf.getvalue()
+
+
+class Worker:
+    def __init__(self, db: Database, renderer: Renderer, attempts: int = 3, poll_s: float = 1.0):
+        self.db, self.renderer, self.max_attempts, self.poll_s = db, renderer, attempts, poll_s
+        self.wake = threading.Event()
+        self.stop = threading.Event()
+        self.thread: threading.Thread | None = None
+
+    # ------------------------------------------------------------ loop
+
+    def start(self) -> None:
+        with self.db.session() as s:
+            # A job that was running when the process died runs again.
+            s.execute(update(Job).where(Job.status == "running").values(status="pending"))
+        self.thread = threading.Thread(target=self._loop, name="prefnav-worker", daemon=True)
+        self.thread.start()
+
+    def shutdown(self) -> None:
+        self.stop.set()
+        self.wake.set()
+        if self.thread:
+            self.thread.join(timeout=30)
+
+    def notify(self) -> None:
+        self.wake.set()
+
+    def _loop(self) -> None:
+        while not self.stop.is_set():
+            try:
+                ran = self.run_one()
+            except Exception:  # noqa: BLE001 - the loop must survive anything
+                log.exception("worker loop error")
+                ran = False
+            if not ran:
+                self.wake.wait(self.poll_s)
+                self.wake.clear()
+
+    def _claim(self) -> Job | None:
+        with self.db.session() as s:
+            job = s.scalars(select(Job).where(Job.status == "pending").order_by(Job.id)).first()
+            if job is None:
+                return None
+            res = s.execute(update(Job).where(Job.id == job.id, Job.status == "pending")
+                            .values(status="running", attempts=Job.attempts + 1, updated_at=utcnow()))
+            if res.rowcount != 1:
+                return None
+            s.refresh(job)
+            return job
+
+    def run_one(self) -> bool:
+        """Claim and run one job; returns whether there was one."""
+        job = self._claim()
+        if job is None:
+            return False
+        try:
+            {"prepare": self._prepare, "train": self._train, "validation": self._validation}[job.kind](job)
+            with self.db.session() as s:
+                s.execute(update(Job).where(Job.id == job.id).values(status="done", progress=1.0, error=None))
+        except Exception as exc:  # noqa: BLE001 - recorded on the job, shown in the status
+            log.exception("job %s failed", job.id)
+            final = job.attempts >= self.max_attempts
+            with self.db.session() as s:
+                s.execute(update(Job).where(Job.id == job.id).values(
+                    status="failed" if final else "pending",
+                    error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"[:4000]))
+        return True
+
+    def _progress(self, job_id: int, frac: float) -> None:
+        with self.db.session() as s:
+            s.execute(update(Job).where(Job.id == job_id).values(progress=float(frac)))
+
+    # ------------------------------------------------------------ jobs
+
+    def _render_queries(self, job: Job, study: Study, kind: str, iteration: int, pairs, participants) -> list[dict]:
+        """Render every pair; return rows ready to insert (trajectories as bytes)."""
+        rng = np.random.default_rng([int(study.settings.get("seed", 0)), iteration, 1 if kind == VALIDATION else 0])
+        controller = study.settings.get("controller")
+        if controller and controller != self.renderer.kind:
+            renderer = Renderer(controller, self.renderer.policy_path)
+        else:
+            renderer = self.renderer
+        rows = []
+        for idx, (w1, w2) in enumerate(pairs):
+            seed = env_seed(study, kind, iteration, idx)
+            t1, t2 = renderer.render_pair(study.settings["layout"], w1, w2, int(study.settings["agents"]),
+                                          int(study.settings["steps"]), seed)
+            rows.append({"index": idx, "w1": [float(x) for x in w1], "w2": [float(x) for x in w2], "seed": seed,
+                         "first_is_a": bool(rng.random() < 0.5), "t1": t1, "t2": t2,
+                         "participant_id": participants[idx % len(participants)].id,
+                         "controller": renderer.kind})
+            self._progress(job.id, 0.2 + 0.8 * (idx + 1) / len(pairs))
+        return rows
+
+    def _store_queries(self, s, study_id: int, kind: str, iteration: int, rows: list[dict]) -> None:
+        for r in rows:
+            t1 = Trajectory(study_id=study_id, w=r["w1"], env_seed=r["seed"], controller=r["controller"], data=r["t1"].to_bytes())
+            t2 = Trajectory(study_id=study_id, w=r["w2"], env_seed=r["seed"], controller=r["controller"], data=r["t2"].to_bytes())
+            s.add_all([t1, t2])
+            s.flush()
+            s.add(Query(study_id=study_id, kind=kind, iteration=iteration, index=r["index"],
+                        participant_id=r["participant_id"], w1=r["w1"], w2=r["w2"], first_is_a=r["first_is_a"],
+                        env_seed=r["seed"], traj1_id=t1.id, traj2_id=t2.id))
+
+    def _participants(self, s, study_id: int) -> list[Participant]:
+        return s.scalars(select(Participant).where(Participant.study_id == study_id).order_by(Participant.position)).all()
+
+    def _queries_exist(self, s, study_id: int, kind: str, iteration: int) -> bool:
+        return s.scalars(select(Query.id).where(Query.study_id == study_id, Query.kind == kind,
+                                                Query.iteration == iteration)).first() is not None
+
+    def _prepare(self, job: Job) -> None:
+        """Iteration 1: a fresh optimizer (state 0 stored), its uniform queries rendered."""
+        from preference import PreferenceOptimizer
+
+        with self.db.session() as s:
+            study = s.get(Study, job.study_id)
+            if self._queries_exist(s, study.id, OPTIMIZE, 1):
+                study.prepared = max(study.prepared, 1)
+                return
+            opt, _ = load_optimizer(s, study, 0)
+            participants = self._participants(s, study.id)
+        if opt is None:
+            opt = PreferenceOptimizer(optimizer_config(study.settings, len(participants)), seed=int(study.settings.get("seed", 0)))
+        rows = self._render_queries(job, study, OPTIMIZE, 1, opt.propose(), participants)
+        with self.db.session() as s:
+            if load_optimizer(s, study, 0)[0] is None:
+                s.add(OptimizerState(study_id=study.id, iteration=0, state=_serialise(opt), best_w=[], best_mu=None))
+            self._store_queries(s, study.id, OPTIMIZE, 1, rows)
+            st = s.get(Study, study.id)
+            st.prepared = 1
+            if st.settings.get("auto_advance") and st.state == "draft":
+                st.iteration, st.state = 1, "collecting"
+
+    def _train(self, job: Job) -> None:
+        """Record iteration k's votes, advance (N_update steps), render iteration k+1."""
+        k = job.iteration
+        with self.db.session() as s:
+            study = s.get(Study, job.study_id)
+            opt, _ = load_optimizer(s, study, k)
+            trained = opt is not None
+            if not trained:
+                opt, _ = load_optimizer(s, study, k - 1)
+            prefs = preferences_of(s, study.id, k)
+            participants = self._participants(s, study.id)
+        if opt is None:
+            raise RuntimeError(f"no optimizer state for iteration {k - 1}")
+        if not trained:
+            for win, lose in prefs:
+                opt.record(np.array(win), np.array(lose))
+            self._progress(job.id, 0.05)
+            opt.advance()
+            best = opt.best()
+            mu, _ = opt.mean_std(best[None])
+            with self.db.session() as s:
+                s.add(OptimizerState(study_id=study.id, iteration=k, state=_serialise(opt),
+                                     best_w=[float(x) for x in best], best_mu=float(mu[0])))
+        total = int(study.settings["iterations"])
+        rows = []
+        if k < total:
+            with self.db.session() as s:
+                done_before = self._queries_exist(s, study.id, OPTIMIZE, k + 1)
+            if not done_before:
+                rows = self._render_queries(job, study, OPTIMIZE, k + 1, opt.propose(), participants)
+        with self.db.session() as s:
+            st = s.get(Study, study.id)
+            if rows:
+                self._store_queries(s, st.id, OPTIMIZE, k + 1, rows)
+            if k < total:
+                st.prepared = k + 1
+                auto = bool(st.settings.get("auto_advance"))
+                if st.state == "training":
+                    st.state, st.iteration = ("collecting", k + 1) if auto else ("ready", k)
+            else:
+                st.w_best = [float(x) for x in opt.best()]
+                if st.state == "training":
+                    st.state = "ready"
+
+    def _validation(self, job: Job) -> None:
+        """w_best against uniform w; w_best re-rendered with a fresh seed for every judgement."""
+        with self.db.session() as s:
+            study = s.get(Study, job.study_id)
+            it = int(study.settings["iterations"]) + 1
+            if self._queries_exist(s, study.id, VALIDATION, it):
+                return
+            participants = self._participants(s, study.id)
+        n = len(participants) * int(study.settings["validation_per_participant"])
+        rng = np.random.default_rng([int(study.settings.get("seed", 0)), 9_999])
+        w_best = np.asarray(study.w_best, dtype=float)
+        others = P.sample(rng, n)
+        # Interleave so that each participant's judgements are spread over the random w.
+        rows = self._render_queries(job, study, VALIDATION, it, [(w_best, o) for o in others], participants)
+        with self.db.session() as s:
+            self._store_queries(s, study.id, VALIDATION, it, rows)

@@ -1,0 +1,101 @@
+"""A real uvicorn process on a real SQLite file, driven over real HTTP."""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+ADMIN = "test-admin-token-0123456789abcdef"
+FAST_OPTIMIZER = {"n_update": 150, "n_sample": 200, "n_forward": 10}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class ServerProcess:
+    def __init__(self, data_dir: Path, extra_env: dict | None = None):
+        self.data_dir = data_dir
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
+                    "PREFNAV_CONTROLLER": os.environ.get("PREFNAV_TEST_CONTROLLER", "scripted"),
+                    "PREFNAV_WORKER_POLL_S": "0.2", "PREFNAV_PORT": str(self.port), "OMP_NUM_THREADS": "1",
+                    **(extra_env or {})}
+        self.proc: subprocess.Popen | None = None
+
+    def start(self) -> "ServerProcess":
+        log = open(self.data_dir / "server.log", "ab")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--host", "127.0.0.1",
+             "--port", str(self.port), "--log-level", "warning"],
+            env=self.env, stdout=log, stderr=subprocess.STDOUT)
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"server exited: {(self.data_dir / 'server.log').read_text()[-3000:]}")
+            try:
+                if httpx.get(self.url + "/api/health", timeout=1).status_code == 200:
+                    return self
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        raise RuntimeError("server did not start")
+
+    def kill(self) -> None:
+        if self.proc and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait(10)
+
+    def stop(self) -> None:
+        if self.proc and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.kill()
+
+
+@pytest.fixture
+def server(tmp_path):
+    srv = ServerProcess(tmp_path).start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture
+def admin():
+    return {"Authorization": f"Bearer {ADMIN}"}
+
+
+def bearer(token: str) -> dict:
+    return {"Authorization": f"Bearer {token}"}
+
+
+def create_study(url: str, names, **settings) -> dict:
+    body = {"name": "test study", "participants": list(names), "steps": 20, "agents": 3,
+            "optimizer": FAST_OPTIMIZER, **settings}
+    r = httpx.post(url + "/api/studies", json=body, headers={"Authorization": f"Bearer {ADMIN}"}, timeout=30)
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def wait_for(url: str, study_id: int, predicate, timeout: float = 120.0) -> dict:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        st = httpx.get(f"{url}/api/studies/{study_id}", headers={"Authorization": f"Bearer {ADMIN}"}, timeout=30).json()
+        if predicate(st):
+            return st
+        if st.get("job") and st["job"]["status"] == "failed":
+            raise AssertionError(f"job failed: {st['job']['error']}")
+        time.sleep(0.2)
+    raise AssertionError(f"timed out; last status {st}")
