@@ -169,12 +169,14 @@ class BayesLinear:
         # L22 = sqrt(B - L21^2). Chain rule through the 2x2 Cholesky factor:
         g_v = np.empty((3, n, self.n_out), dtype=g_h.dtype)  # d/dA, d/dB, d/dC
         g_var_a, g_var_b, g_cov = g_v
+        # u = 2 dL/dB = g_b e1 / L22 (0 where L22 sits on the floor: sqrt has no usable
+        # derivative there); dL/dL21 = g_b e0 - 2 L21 dL/dB = g_b e0 - L21 u.
         np.multiply(g_b, e1, out=g_var_b)
-        g_var_b *= live  # where L22 sits on the floor, sqrt has no usable derivative
+        g_var_b *= live
         np.divide(g_var_b, l22, out=g_var_b)
-        g_var_b *= 0.5
         g_l21 = g_b * e0
-        g_l21 -= (2.0 * k) * g_var_b
+        g_l21 -= k * g_var_b
+        g_var_b *= 0.5
         np.multiply(g_l21, r, out=g_cov)
         np.multiply(g_a, e0, out=g_var_a)
         g_var_a -= k * g_cov
@@ -223,7 +225,9 @@ class BayesLinear:
         np.matmul(g_out, d, out=self.gw_mu[:, 0])
         np.matmul(g_var, d2, out=self.gw_var[:, 0])
         g_d = np.multiply.outer(g_out, self.w_mu[:, 0])
-        g_d += 2.0 * d * np.multiply.outer(g_var, self.w_var[:, 0])
+        g_sq = d * g_var[:, None]  # d loss / d (d^2), times w_var below
+        g_sq *= 2.0 * self.w_var[:, 0]
+        g_d += g_sq
         return g_d
 
     # -- posterior over functions: explicit weight samples -------------------------------

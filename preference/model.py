@@ -47,8 +47,10 @@ from .validation import check_params
 #: dtype of the network's parameters and activations (float32: the loop is speed-bound).
 DTYPE = np.float32
 _STATE_VERSION = 1
-#: Rows of W per pass in :meth:`UtilityNet.mean_std` (bounds memory to S x rows x width).
-_MEAN_STD_ROWS = 4096
+#: Rows of W per pass in :meth:`UtilityNet.mean_std`. Small blocks keep each matrix product
+#: below OpenBLAS's threading threshold and in cache: 3,500 x 50 took 8.5 ms in blocks of
+#: 256 rows and 420 ms in one block of 4,096 (threads spinning on the shared 2 cores).
+_MEAN_STD_ROWS = 256
 
 
 def bradley_terry_nll(f_win: np.ndarray, f_lose: np.ndarray) -> float:
@@ -228,10 +230,12 @@ class UtilityNet:
         nll = float(np.mean(softplus(diff)))
 
         g_d = self.layers[-1].diff_backward(out_cache, expit(diff) / n)
-        g_h = np.stack((-g_d, g_d))
+        g_h = np.empty((2, *g_d.shape), dtype=g_d.dtype)  # d/dy: -g_d for winners, +g_d losers
+        np.negative(g_d, out=g_h[0])
+        g_h[1] = g_d
         for i in range(len(caches) - 1, -1, -1):
             cache, pre = caches[i]
-            g_h *= pre > 0.0
+            g_h *= pre > 0.0  # through the ReLU
             g_h = self.layers[i].pair_backward(cache, g_h, need_input_grad=i > 0)
 
         # KL / n: d/dmu = mu / p^2 / n; d/dsigma = (sigma / p^2 - 1 / sigma) / n.
