@@ -11,8 +11,8 @@ class NetConfig:
     obs_hidden: int = 64  #: observation branch width
     w_hidden: int = 32  #: navigation-parameter branch width
     action_hidden: int = 32  #: critic's action branch width
-    merge_hidden: int = 128  #: FC after concatenating the branches
-    gru_hidden: int = 128  #: GRU state size
+    merge_hidden: int = 64  #: FC after concatenating the branches
+    gru_hidden: int = 64  #: GRU state size (64: the update is matmul-bound on 2 CPU cores)
     head_hidden: int = 128  #: FC after the GRU
 
 
@@ -35,7 +35,7 @@ class TrainConfig:
     lr_alpha: float = 3e-4
     init_alpha: float = 0.1
     target_entropy: float = -2.0  #: -|A|
-    batch_sequences: int = 48  #: sequences per update
+    batch_sequences: int = 32  #: sequences per update
     burn_in: int = 8  #: steps replayed only to warm the GRU state
     train_len: int = 16  #: steps per sequence that carry loss
     replay_steps: int = 8000  #: time steps kept per agent stream (x E*N streams)

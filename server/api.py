@@ -6,7 +6,7 @@ import io
 import json
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Query as Q, Request
+from fastapi import APIRouter, Depends, HTTPException, Path, Query as Q, Request
 from fastapi.responses import Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import select
@@ -28,6 +28,10 @@ def get_session(request: Request):
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
+#: Database ids are 32-bit: bigger numbers are refused with 422, not overflowed.
+StudyId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+TrajId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+IterNo = Annotated[int, Path(ge=1, le=1000)]
 Creds = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
 
 
@@ -84,17 +88,17 @@ def list_studies(session: SessionDep, _: AdminDep):
 
 
 @router.get("/studies/{study_id}", response_model=StudyStatus, tags=["experimenter"])
-def get_study(study_id: int, session: SessionDep, _: AdminDep):
+def get_study(study_id: StudyId, session: SessionDep, _: AdminDep):
     return svc.status(session, svc.get_study(session, study_id))
 
 
 @router.post("/studies/{study_id}/iterations", response_model=StudyStatus, tags=["experimenter"])
-def start_iteration(study_id: int, session: SessionDep, _: AdminDep):
+def start_iteration(study_id: StudyId, session: SessionDep, _: AdminDep):
     return svc.status(session, svc.start_iteration(session, study_id))
 
 
 @router.get("/studies/{study_id}/iterations/{k}", tags=["experimenter"])
-def get_iteration(study_id: int, k: int, session: SessionDep, _: AdminDep) -> dict:
+def get_iteration(study_id: StudyId, k: IterNo, session: SessionDep, _: AdminDep) -> dict:
     study = svc.get_study(session, study_id)
     kind = svc.VALIDATION if k == study.settings["iterations"] + 1 else svc.OPTIMIZE
     qs = session.scalars(select(Query).where(Query.study_id == study.id, Query.kind == kind, Query.iteration == k)
@@ -111,19 +115,19 @@ def get_iteration(study_id: int, k: int, session: SessionDep, _: AdminDep) -> di
 
 
 @router.post("/studies/{study_id}/validation", response_model=StudyStatus, tags=["experimenter"])
-def start_validation(study_id: int, request: Request, session: SessionDep, _: AdminDep):
+def start_validation(study_id: StudyId, request: Request, session: SessionDep, _: AdminDep):
     st = svc.start_validation(session, study_id)
     request.app.state.notify()
     return svc.status(session, st)
 
 
 @router.get("/studies/{study_id}/summary", tags=["experimenter"])
-def summary(study_id: int, session: SessionDep, _: AdminDep) -> dict:
+def summary(study_id: StudyId, session: SessionDep, _: AdminDep) -> dict:
     return svc.summary(session, svc.get_study(session, study_id))
 
 
 @router.get("/studies/{study_id}/export", tags=["experimenter"])
-def export(study_id: int, session: SessionDep, _: AdminDep, format: Literal["json", "csv"] = Q("json")):
+def export(study_id: StudyId, session: SessionDep, _: AdminDep, format: Literal["json", "csv"] = Q("json")):
     study = svc.get_study(session, study_id)
     votes = svc.export_votes(session, study)
     if format == "json":
@@ -146,7 +150,7 @@ def export(study_id: int, session: SessionDep, _: AdminDep, format: Literal["jso
 
 
 @router.get("/trajectories/{traj_id}", tags=["experimenter"])
-def get_trajectory(traj_id: int, session: SessionDep, _: AdminDep) -> dict:
+def get_trajectory(traj_id: TrajId, session: SessionDep, _: AdminDep) -> dict:
     row = session.get(TrajRow, traj_id)
     if row is None:
         raise HTTPException(404, f"no trajectory with id {traj_id}")

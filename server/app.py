@@ -14,6 +14,8 @@ from server.config import Settings, get_settings
 from server.db import Database
 from server.errors import ServiceError
 from server.migrate import upgrade
+from server.pages import install_log_masking, mount_static
+from server.pages import router as pages_router
 from server.render import Renderer
 from server.services import ensure_admin_token
 from server.worker import Worker
@@ -22,8 +24,10 @@ log = logging.getLogger("prefnav.server")
 FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
 
 
-def create_app(settings: Settings | None = None, start_worker: bool = True) -> FastAPI:
+def create_app(settings: Settings | None = None, start_worker: bool | None = None) -> FastAPI:
     settings = settings or get_settings()
+    if start_worker is None:
+        start_worker = settings.run_worker
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     upgrade(settings.url)
     db = Database(settings.url)
@@ -37,9 +41,18 @@ def create_app(settings: Settings | None = None, start_worker: bool = True) -> F
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
+        install_log_masking()  # uvicorn may have configured its loggers after create_app
         if start_worker:
             worker.start()
+        if settings.viser_enabled:
+            from server.viewer import StudyViewer
+
+            app.state.viewer = StudyViewer(db, lambda: app.state.notify(), host=settings.viser_host or settings.host,
+                                           port=settings.viser_port, admin_token=settings.admin_token).start()
+            print(f"prefnav: participant viewer (viser) on port {app.state.viewer.port}", flush=True)
         yield
+        if app.state.viewer is not None:
+            app.state.viewer.stop()
         worker.shutdown()
         db.engine.dispose()
 
@@ -48,6 +61,7 @@ def create_app(settings: Settings | None = None, start_worker: bool = True) -> F
     app.state.settings, app.state.db, app.state.worker = settings, db, worker
     app.state.admin_token_generated = fresh
     app.state.notify = worker.notify
+    app.state.viewer = None  # the viser participant viewer, started in the lifespan
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["Authorization", "Content-Type"])
@@ -57,4 +71,7 @@ def create_app(settings: Settings | None = None, start_worker: bool = True) -> F
         return JSONResponse({"detail": exc.message, **exc.extra}, status_code=exc.status_code)
 
     app.include_router(router)
+    app.include_router(pages_router)
+    mount_static(app)
+    install_log_masking()
     return app

@@ -29,13 +29,19 @@ class Settings(BaseSettings):
     admin_token: str | None = Field(None, description="Experimenter token; generated and printed once if unset.")
     host: str = "127.0.0.1"
     port: int = 8000
-    viser_port: int = 8080
+    viser_port: int = Field(8080, description="Port of the participant viewer (viser); the next free one if taken.")
+    viser_enabled: bool = Field(True, description="Run the participant viewer (viser) beside the API.")
+    viser_host: str | None = Field(None, description="Interface the viewer binds; default HOST.")
+    viser_public_url: str | None = Field(
+        None, description="Viewer websocket base as browsers reach it (e.g. wss://study.example.org/viser); "
+                          "default ws://<page host>:<viser port>.")
     public_url: str | None = Field(None, description="Base URL in participant links; default http://HOST:PORT")
     policy: Path | None = Field(None, description="Policy checkpoint; default the shipped one.")
     controller: str = Field("policy", description="'policy' (the checkpoint) or 'scripted'.")
     cors_origins: list[str] = Field(default_factory=list, description="Allowed CORS origins; none by default.")
     job_attempts: int = Field(3, description="How often a failed job is retried before the study shows it failed.")
     worker_poll_s: float = 1.0
+    run_worker: bool = Field(True, description="Run the background worker in this process (off for API-only replicas).")
 
     @field_validator("controller")
     @classmethod

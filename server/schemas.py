@@ -92,7 +92,7 @@ class StudyStatus(BaseModel):
 
 class VoteIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    query_id: int = Field(ge=1)
+    query_id: int = Field(ge=1, le=2**31 - 1)
     choice: Literal["A", "B"]
     request_id: str = Field(min_length=1, max_length=100)
 

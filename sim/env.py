@@ -57,6 +57,7 @@ SPAWN_JITTER = 0.03  #: uniform jitter (m) of a spawn around its cell centre, pe
 SPAWN_CLEARANCE = ROBOT_HALF * math.sqrt(2) + SPAWN_JITTER * math.sqrt(2) + 0.01
 SCAN_EXACT_SPREAD = 0.3  #: table cells disagreeing by more (m) -> the exact bin instead (see _scan)
 BIN_CENTERS = np.deg2rad(-180.0 + 20.0 * (np.arange(N_BINS) + 0.5))
+_BIN_COS, _BIN_SIN = np.cos(BIN_CENTERS), np.sin(BIN_CENTERS)
 
 #: t_social sweep times: 0.1 s steps up to the stop threshold, 0.2 s beyond (s)
 SOCIAL_TAUS = np.concatenate([np.arange(1, 11) * 0.1, 1.0 + np.arange(1, 16) * 0.2])
@@ -273,19 +274,26 @@ class NavEnv:
     # ------------------------------------------------------------------ pieces
 
     def _ttc_obstacles(self, v: np.ndarray, om: np.ndarray) -> np.ndarray:
-        """First time (s) the commanded sweep puts a scan point inside the square; inf if none."""
+        """First time (s) the commanded sweep puts a scan point inside the square; inf if none.
+
+        Only scan points within reach are swept: in STOP_TTC the centre moves at most |v| STOP_TTC
+        and the square reaches its half-diagonal further.
+        """
+        out = np.full((self.E, self.N), np.inf)
         taus = np.arange(1, int(round(STOP_TTC / TTC_STEP)) + 1) * TTC_STEP  # (K,)
-        x, y, th = arc_poses(v, om, taus)  # (E, N, K)
         r = self.clean_scan  # (E, N, B)
-        px = (r * np.cos(BIN_CENTERS))[..., None, :]  # (E, N, 1, B)
-        py = (r * np.sin(BIN_CENTERS))[..., None, :]
-        dx, dy = px - x[..., None], py - y[..., None]
-        c, s = np.cos(th)[..., None], np.sin(th)[..., None]
+        reach = np.minimum(np.abs(v) * STOP_TTC + ROBOT_HALF * math.sqrt(2), MAX_RANGE)
+        e, n, b = np.nonzero(r < reach[..., None])
+        if len(e) == 0:
+            return out
+        x, y, th = arc_poses(v[e, n], om[e, n], taus)  # (C, K)
+        rb = r[e, n, b][:, None]
+        dx, dy = rb * _BIN_COS[b][:, None] - x, rb * _BIN_SIN[b][:, None] - y
+        c, s = np.cos(th), np.sin(th)
         inside = (np.abs(dx * c + dy * s) <= ROBOT_HALF) & (np.abs(-dx * s + dy * c) <= ROBOT_HALF)
-        inside &= (r < MAX_RANGE)[..., None, :]
-        hit_k = inside.any(axis=-1)  # (E, N, K)
-        first = np.argmax(hit_k, axis=-1)
-        return np.where(hit_k.any(axis=-1), taus[first], np.inf)
+        first = np.where(inside.any(axis=-1), taus[np.argmax(inside, axis=-1)], np.inf)
+        np.minimum.at(out, (e, n), first)
+        return out
 
     def _pairs(self, radius: float):
         """Ordered pairs (e, i, j), i != j, with centres closer than ``radius``."""
@@ -305,8 +313,10 @@ class NavEnv:
             return out
         taus = SOCIAL_TAUS
         th_i, th_j = self.theta[e, i], self.theta[e, j]
-        xi, yi, ai = arc_poses(v[e, i], om[e, i], taus)  # ego frame, (P, K)
-        xj, yj, aj = arc_poses(self.v[e, j], self.om[e, j], taus)  # other's own frame
+        # Arcs once per agent (commanded for the ego, current for the other), then per pair.
+        ego, other = arc_poses(v, om, taus), arc_poses(self.v, self.om, taus)  # (E, N, K) each
+        xi, yi, ai = (a[e, i] for a in ego)  # ego frame, (P, K)
+        xj, yj, aj = (a[e, j] for a in other)  # other's own frame
         ci, si = np.cos(th_i)[:, None], np.sin(th_i)[:, None]
         cj, sj = np.cos(th_j)[:, None], np.sin(th_j)[:, None]
         rx = d[:, 0:1] + (xj * cj - yj * sj) - (xi * ci - yi * si)

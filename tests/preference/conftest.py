@@ -28,3 +28,38 @@ def sub_box():
         return navparams.denormalize(rng.uniform(lo, hi, size=(n, navparams.DIM)))
 
     return draw
+
+
+@pytest.fixture(scope="session")
+def structured_world():
+    """The structured evaluation layout, compiled once per test session (a few seconds)."""
+    from sim.bank import World
+
+    return World.named("structured")
+
+
+def fake_trajectory(*, T: int = 40, N: int = 2, w=None, v: float = 0.5, omega: float = 0.1,
+                    waypoint_dist: float = 0.0, t_social: float = 4.0, stop_every: int = 0):
+    """A hand-made :class:`sim.trajectory.Trajectory` with constant features (no simulator).
+
+    ``waypoint_dist`` is the per-step r_waypointDist of every agent, ``t_social`` every step's
+    time to collision, ``stop_every`` > 0 flags an emergency stop every that many steps.
+    """
+    from sim.env import REWARD_PARTS
+    from sim.trajectory import Trajectory
+
+    w = np.asarray(navparams.BASELINES["mid_mid"] if w is None else w, dtype=np.float64)
+    parts = np.zeros((T, N, len(REWARD_PARTS)))
+    parts[..., REWARD_PARTS.index("waypointDist")] = waypoint_dist
+    stop = np.zeros((T, N), bool)
+    if stop_every:
+        stop[::stop_every] = True
+    return Trajectory("fake", 0, 0, np.repeat(w[None], N, axis=0), np.zeros((T + 1, N, 3)),
+                      np.full((T, N), float(v)), np.full((T, N), float(omega)), parts, stop,
+                      np.zeros((T, N), bool), np.full((T, N), float(t_social)), np.zeros((T + 1, N, 2)))
+
+
+@pytest.fixture
+def make_traj():
+    """``make_traj(**kw)``: :func:`fake_trajectory`."""
+    return fake_trajectory

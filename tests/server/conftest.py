@@ -1,6 +1,7 @@
 """A real uvicorn process on a real SQLite file, driven over real HTTP."""
 from __future__ import annotations
 
+import hashlib
 import os
 import signal
 import socket
@@ -22,15 +23,39 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+#: Set (e.g. postgresql+psycopg://postgres@127.0.0.1:5432/postgres) to run the whole server
+#: suite against PostgreSQL: every server gets a fresh database created from this URL.
+POSTGRES_URL = os.environ.get("PREFNAV_TEST_POSTGRES_URL")
+
+
+def database_url_for(data_dir: Path) -> str | None:
+    """A fresh database per test directory on PostgreSQL; None means the default SQLite file."""
+    if not POSTGRES_URL:
+        return None
+    from sqlalchemy import create_engine, text
+
+    name = "prefnav_test_" + hashlib.sha1(str(data_dir).encode()).hexdigest()[:16]
+    marker = data_dir / ".pg_database"
+    if not marker.exists():
+        engine = create_engine(POSTGRES_URL, isolation_level="AUTOCOMMIT")
+        with engine.connect() as conn:
+            conn.execute(text(f'DROP DATABASE IF EXISTS "{name}"'))
+            conn.execute(text(f'CREATE DATABASE "{name}"'))
+        engine.dispose()
+        marker.write_text(name)
+    return POSTGRES_URL.rsplit("/", 1)[0] + "/" + name
+
+
 class ServerProcess:
     def __init__(self, data_dir: Path, extra_env: dict | None = None):
         self.data_dir = data_dir
+        db_url = database_url_for(data_dir)
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
                     "PREFNAV_CONTROLLER": os.environ.get("PREFNAV_TEST_CONTROLLER", "scripted"),
                     "PREFNAV_WORKER_POLL_S": "0.2", "PREFNAV_PORT": str(self.port), "OMP_NUM_THREADS": "1",
-                    **(extra_env or {})}
+                    **({"PREFNAV_DATABASE_URL": db_url} if db_url else {}), **(extra_env or {})}
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> "ServerProcess":

@@ -7,10 +7,11 @@ from sqlalchemy import create_engine, inspect
 
 from server.migrate import downgrade, upgrade
 from server.models import Base
+from tests.server.conftest import database_url_for
 
 
 def test_models_match_migrations_and_round_trip(tmp_path):
-    url = f"sqlite:///{tmp_path / 'm.db'}"
+    url = database_url_for(tmp_path) or f"sqlite:///{tmp_path / 'm.db'}"
     upgrade(url)
     engine = create_engine(url)
     with engine.connect() as conn:

@@ -15,6 +15,8 @@ from sim.env import NavEnv
 from sim.layout import Layout, Obstacle, box_walls, rect
 
 ROOM = 8.0  #: side (m) of the empty square test room
+
+
 def square_room(side: float = ROOM, obstacles=(), name: str = "box") -> Layout:
     """An empty ``side`` x ``side`` room: four walls and the given obstacles."""
     walls = np.asarray(box_walls(0, 0, side, side), dtype=np.float64)

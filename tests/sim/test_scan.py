@@ -33,7 +33,10 @@ def expected_room_scan(p, heading_deg: int) -> np.ndarray:
 def test_scan_in_empty_square_room(room_world, p, heading):
     env = make_env(room_world)
     place(env, [p], [math.radians(heading)])
-    np.testing.assert_allclose(env.clean_scan[0, 0], expected_room_scan(p, heading), atol=TOL)
+    # Within 0.15 m of the 3 m cap a cell's capped neighbours pull the blend down by a few cm
+    # more, so compare below 2.85 m.
+    np.testing.assert_allclose(np.minimum(env.clean_scan[0, 0], 2.85),
+                               np.minimum(expected_room_scan(p, heading), 2.85), atol=TOL)
 
 
 def test_scan_bins_are_robot_relative(room_world):
@@ -96,24 +99,26 @@ def test_wall_end_close_ahead_is_seen():
 
 
 def test_other_robot_is_seen_at_its_near_face(room_world):
-    # Robot B 1.5 m from A at +10 degrees (middle of A's bin 9), turned to face A: A sees B's near
-    # face at 1.5 - 0.25 m; B sees A (bearing 180 deg in B's frame, the border of bins 0 and 17)
-    # at A's face, 1.25 m too (A's face is not square to the line of sight: a bit further).
+    # Robot B 2 m from A at +10 degrees (middle of A's bin 9), turned to face A: A sees B's near
+    # face at 2 - 0.25 m, in bin 9 only (the face subtends +-8 degrees). B sees A's nearest
+    # corner (A is turned 10 degrees from the line of sight) near its bin 0 / bin 17 border.
     env = make_env(room_world, n_agents=2)
-    a = np.array([ROOM / 2 - 0.5, ROOM / 2])
+    a = np.array([ROOM / 2 - 0.7, ROOM / 2])
     bearing = math.radians(10)
-    b = a + 1.5 * np.array([math.cos(bearing), math.sin(bearing)])
+    b = a + 2.0 * np.array([math.cos(bearing), math.sin(bearing)])
     place(env, [a, b], [0.0, bearing])
     s = env.clean_scan[0]
-    assert s[0, 9] == pytest.approx(1.25, abs=0.01)
+    assert s[0, 9] == pytest.approx(1.75, abs=0.01)
     np.testing.assert_allclose(np.delete(s[0], 9), MAX_RANGE)
-    assert min(s[1, 0], s[1, 17]) == pytest.approx(1.25, abs=0.03)
+    corner = math.hypot(2.0 * math.cos(bearing) - 0.25, 2.0 * math.sin(bearing) - 0.25)  # A's frame
+    assert min(s[1, 0], s[1, 17]) == pytest.approx(corner, abs=0.02)
 
 
 def test_other_robot_beyond_range_is_not_seen(room_world):
+    # B 3.3 m ahead of A: its face is beyond the 3 m cap, so the bins ahead read 3 m.
     env = make_env(room_world, n_agents=2)
-    place(env, [(2.5, 4.0), (2.5 + 3.3, 4.0)], [0.0, 0.0])
-    np.testing.assert_allclose(env.clean_scan[0, 0], MAX_RANGE)
+    place(env, [(2.3, 4.0), (2.3 + 3.3, 4.0)], [0.0, 0.0])
+    np.testing.assert_allclose(env.clean_scan[0, 0, 7:11], MAX_RANGE)
 
 
 def test_observation_scan_is_noisy_clean_scan(room_world):

@@ -1,0 +1,149 @@
+"""Server speed: vote latency under 50 concurrent participants, and iteration turnaround.
+
+Starts a real uvicorn server on a fresh SQLite file (loopback), then
+1. 50 participants, 4 pairs each (short trajectories so rendering is quick), all voting at
+   once from 50 threads: p50/p99 of POST /api/me/votes;
+2. a paper-sized study (5 participants x 2 pairs, N_update 10,000, N_sample 3,500,
+   N_forward 50, 10 agents, 500 steps, the shipped policy if present): time from the last
+   vote of iteration 1 to iteration 2's 10 pairs being ready (auto-advance), median of repeats.
+
+Prints one JSON object per measurement and writes them to benchmarks/results/server_load.jsonl.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+ADMIN = "bench-admin-token-" + uuid.uuid4().hex
+H = {"Authorization": f"Bearer {ADMIN}"}
+
+
+def start_server(data_dir: Path, controller: str) -> tuple[subprocess.Popen, str]:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
+           "PREFNAV_CONTROLLER": controller, "PREFNAV_WORKER_POLL_S": "0.1"}
+    proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--port", str(port),
+                             "--log-level", "warning"], env=env, cwd=ROOT)
+    url = f"http://127.0.0.1:{port}"
+    for _ in range(300):
+        try:
+            if httpx.get(url + "/api/health", timeout=1).status_code == 200:
+                return proc, url
+        except httpx.HTTPError:
+            time.sleep(0.2)
+    raise RuntimeError("server did not start")
+
+
+def wait(url, sid, pred, timeout=600):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        st = httpx.get(f"{url}/api/studies/{sid}", headers=H, timeout=30).json()
+        if pred(st):
+            return st
+        if st["job"] and st["job"]["status"] == "failed":
+            raise RuntimeError(st["job"]["error"])
+        time.sleep(0.05)
+    raise TimeoutError(st)
+
+
+def vote_latency(url: str, participants: int, pairs: int) -> dict:
+    body = {"name": "load", "participants": [f"p{i}" for i in range(participants)], "pairs_per_participant": pairs,
+            "iterations": 1, "steps": 20, "agents": 3, "auto_advance": True, "controller": "scripted",
+            "optimizer": {"n_update": 100, "n_sample": 100, "n_forward": 5}}
+    created = httpx.post(url + "/api/studies", json=body, headers=H, timeout=60).json()
+    wait(url, created["id"], lambda s: s["state"] == "collecting")
+    lat: list[float] = []
+    lock = threading.Lock()
+    barrier = threading.Barrier(participants)
+
+    def run(tok):
+        with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {tok}"}, timeout=30) as c:
+            barrier.wait()
+            for _ in range(pairs):
+                nxt = c.get("/api/me/next").json()
+                if nxt["status"] != "pair":
+                    return
+                t0 = time.perf_counter()
+                r = c.post("/api/me/votes", json={"query_id": nxt["query_id"], "choice": "A", "request_id": uuid.uuid4().hex})
+                dt = time.perf_counter() - t0
+                r.raise_for_status()
+                with lock:
+                    lat.append(dt * 1000)
+
+    threads = [threading.Thread(target=run, args=(p["token"],)) for p in created["participants"]]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    a = np.array(lat)
+    return {"benchmark": "vote_latency", "participants": participants, "votes": len(a),
+            "p50_ms": round(float(np.percentile(a, 50)), 2), "p99_ms": round(float(np.percentile(a, 99)), 2),
+            "max_ms": round(float(a.max()), 2)}
+
+
+def turnaround(url: str, controller: str, repeats: int) -> dict:
+    times = []
+    for r in range(repeats):
+        body = {"name": f"turnaround {r}", "participants": [f"p{i}" for i in range(5)], "iterations": 2,
+                "auto_advance": True, "seed": r, "controller": controller}
+        created = httpx.post(url + "/api/studies", json=body, headers=H, timeout=60).json()
+        sid = created["id"]
+        wait(url, sid, lambda s: s["state"] == "collecting")
+        last = None
+        for p in created["participants"]:
+            with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {p['token']}"}, timeout=60) as c:
+                while (nxt := c.get("/api/me/next").json())["status"] == "pair":
+                    c.post("/api/me/votes", json={"query_id": nxt["query_id"], "choice": "A",
+                                                   "request_id": uuid.uuid4().hex}).raise_for_status()
+                    last = time.perf_counter()
+        wait(url, sid, lambda s: s["state"] == "collecting" and s["iteration"] == 2)
+        times.append(time.perf_counter() - last)
+    return {"benchmark": "iteration_turnaround", "controller": controller, "repeats": repeats,
+            "median_s": round(float(np.median(times)), 2), "all_s": [round(t, 2) for t in times],
+            "settings": "5 participants x 2 pairs, 10 agents, 500 steps, paper Algorithm 2 hyperparameters"}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--participants", type=int, default=50)
+    ap.add_argument("--pairs", type=int, default=4)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--controller", default=None, help="policy or scripted (default: policy if the checkpoint exists)")
+    args = ap.parse_args()
+    from policies.policy import DEFAULT_CHECKPOINT
+
+    controller = args.controller or ("policy" if DEFAULT_CHECKPOINT.is_file() else "scripted")
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        proc, url = start_server(Path(tmp), controller)
+        try:
+            out.append(vote_latency(url, args.participants, args.pairs))
+            print(json.dumps(out[-1]), flush=True)
+            out.append(turnaround(url, controller, args.repeats))
+            print(json.dumps(out[-1]), flush=True)
+        finally:
+            proc.terminate()
+            proc.wait(20)
+    load = os.getloadavg()[0]
+    res = ROOT / "benchmarks" / "results" / "server_load.jsonl"
+    res.parent.mkdir(parents=True, exist_ok=True)
+    res.write_text("".join(json.dumps({**o, "loadavg_1m": round(load, 2)}) + "\n" for o in out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,298 @@
+"""The oracle preference experiment (SPEC §8, the paper's Fig. 5), resumable cell by cell.
+
+For every metric x environment x trial x method (a *cell*), a query strategy
+(:mod:`preference.search`) runs ``iterations`` iterations against the noiseless
+:class:`~preference.oracle.MetricOracle`:
+
+1. the strategy proposes ``n_query`` pairs;
+2. both sides of all pairs are rendered in one batched rollout with one env seed
+   (:func:`query_seed`; the same seed for every method and metric at that trial and
+   iteration), 5 agents, 500 steps; the oracle prefers the higher metric;
+3. the strategy records the judgements and updates itself (``advance``; timed as the
+   method's compute per iteration, together with ``propose``);
+4. its top-``top_k`` parameters (top-1 = the w it would return) are scored on *fresh* seeds
+   (:func:`eval_seeds`: ``eval_seeds`` env seeds, never a query seed, the same for every
+   method, metric and iteration of a trial): the metric of w is its mean total over them.
+
+The 9 Table II baselines are scored on the same fresh seeds, once per environment and trial
+(all three metrics come from the same trajectories).
+
+Every finished cell is written to ``OUT/cells/`` at once; a rerun with the same
+configuration and controller skips what is there, so a long run can be stopped and resumed.
+``OUT/run.json`` holds the configuration and the controller's identity; a rerun with another
+raises :class:`ExperimentMismatch`. :func:`preference.report.write_report` turns the cells
+into ``results.json``, ``table.md`` and ``figure.png``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sim import params as navparams
+
+from .oracle import METRICS, ORACLE_AGENTS, ORACLE_STEPS, MetricEvaluator, MetricOracle, PairRenderer
+from .optimizer import PreferenceConfig
+from .search import METHODS, make_method
+
+ENVIRONMENTS = ("structured", "unstructured", "mixed")
+"""The three evaluation environments of SPEC §6/§8."""
+RUN_FORMAT = "prefnav-oracle-run"
+CELL_FORMAT = "prefnav-oracle-cell"
+VERSION = 1
+
+
+class ExperimentMismatch(ValueError):
+    """``OUT`` already holds cells of another configuration or controller."""
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Budgets of the oracle experiment; the defaults are the paper's (SPEC §7-8)."""
+
+    iterations: int = 10
+    """Iterations per trial (10 x 10 queries = 100)."""
+    n_query: int = 10
+    """Queries per iteration; Algorithm 2's N_query and N_top (both 10 in the paper)."""
+    n_update: int = 10_000
+    """Algorithm 2's N_update."""
+    n_sample: int = 3_500
+    """Algorithm 2's N_sample."""
+    n_forward: int = 50
+    """Algorithm 2's N_forward."""
+    n_agents: int = ORACLE_AGENTS
+    """Agents per rendered environment (SPEC §8: 5)."""
+    steps: int = ORACLE_STEPS
+    """Steps per trajectory (SPEC §8: 500)."""
+    eval_seeds: int = 3
+    """Fresh env seeds each evaluated w is scored on (mean of the totals; ours)."""
+    top_k: int = 10
+    """Size of the top set whose mean metric is reported (the paper's top-10)."""
+    random_l2: float = 0.1
+    """L2 penalty of random search's Bradley-Terry MLE (ours)."""
+    gp_candidates: int = 200
+    """Uniform candidates per top-mean point in PairwiseGP's EUBO search (ours)."""
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type == "int" and (isinstance(value, bool) or not isinstance(value, (int, np.integer))):
+                raise ValueError(f"{f.name} must be an integer, got {value!r}")
+        for name in ("iterations", "n_update", "n_sample", "n_forward", "n_agents", "steps",
+                     "eval_seeds", "top_k", "gp_candidates"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.n_query < 2:
+            raise ValueError(f"n_query must be >= 2, got {self.n_query}")
+        if self.iterations >= 1000:
+            raise ValueError("iterations must be < 1000 (query seeds are 1000 * trial + iteration)")
+        if not self.random_l2 > 0:
+            raise ValueError(f"random_l2 must be > 0, got {self.random_l2}")
+        # Fail here, not in the middle of a run, on what PreferenceConfig rejects.
+        self.preference_config()
+
+    def preference_config(self) -> PreferenceConfig:
+        return PreferenceConfig(n_query=self.n_query, n_top=self.n_query, n_update=self.n_update,
+                                n_sample=max(self.n_sample, self.n_query), n_forward=self.n_forward,
+                                n_iterations=self.iterations)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ExperimentConfig":
+        return cls(**data)
+
+
+def query_seed(trial: int, iteration: int) -> int:
+    """Env seed of all queries of one iteration of one trial."""
+    return 1000 * int(trial) + int(iteration)
+
+
+def eval_seeds(trial: int, n: int) -> list[int]:
+    """The fresh env seeds of one trial (disjoint from every :func:`query_seed`)."""
+    return [1_000_000 + 1000 * int(trial) + k for k in range(int(n))]
+
+
+def cell_name(metric: str, env: str, trial: int, method: str) -> str:
+    return f"{metric}__{env}__t{int(trial)}__{method}.json"
+
+
+def baselines_name(env: str, trial: int) -> str:
+    return f"baselines__{env}__t{int(trial)}.json"
+
+
+def _write_json(path: Path, data) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------- one cell
+
+def run_baselines(evaluator: MetricEvaluator) -> dict[str, dict[str, float]]:
+    """Every SPEC §8 metric of every Table II baseline on the evaluator's seeds."""
+    names = list(navparams.BASELINES)
+    values = evaluator.metrics(np.stack([navparams.BASELINES[n] for n in names]))
+    return {n: {m: float(values[m][i]) for m in METRICS} for i, n in enumerate(names)}
+
+
+def run_trial(method: str, metric: str, renderer: PairRenderer, evaluator: MetricEvaluator,
+              trial: int, config: ExperimentConfig, progress=None, env: str | None = None) -> dict:
+    """One cell: ``config.iterations`` iterations of ``method`` against the ``metric`` oracle.
+
+    Returns a JSON-ready dict with one row per iteration: ``queries`` (judgements so far),
+    ``top1`` and ``top10_mean`` (metric on the fresh seeds), ``top1_w``, and the seconds
+    spent in the method (``compute_s``: propose + advance), in rendering and judging
+    (``query_s``) and in evaluation (``eval_s``).
+    """
+    oracle = MetricOracle(metric)
+    strategy = make_method(method, config.preference_config(), seed=trial,
+                           random_l2=config.random_l2, gp_candidates=config.gp_candidates)
+    rows = []
+    queries = 0
+    for it in range(config.iterations):
+        t0 = time.perf_counter()
+        pairs = strategy.propose()
+        t_propose = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        tie_rng = np.random.default_rng([int(trial), it, 0x71E])
+        win, lose, _ = renderer.judge(oracle, pairs, query_seed(trial, it), rng=tie_rng)
+        t_query = time.perf_counter() - t0
+        strategy.record(win, lose)
+        queries += len(win)
+        t0 = time.perf_counter()
+        strategy.advance()
+        t_advance = time.perf_counter() - t0
+        top = strategy.top(config.top_k)
+        t0 = time.perf_counter()
+        values = evaluator.metric(top, metric)
+        t_eval = time.perf_counter() - t0
+        rows.append({
+            "iteration": it + 1,
+            "queries": queries,
+            "top1": float(values[0]),
+            "top10_mean": float(values.mean()),
+            "top_k": int(len(values)),
+            "top1_w": top[0].tolist(),
+            "compute_s": t_propose + t_advance,
+            "query_s": t_query,
+            "eval_s": t_eval,
+        })
+        if progress is not None:
+            progress(1)
+    return {"format": CELL_FORMAT, "version": VERSION, "metric": metric, "env": env or renderer.layout,
+            "trial": int(trial), "method": method, "query_seeds":
+                [query_seed(trial, it) for it in range(config.iterations)],
+            "eval_seeds": list(evaluator.seeds), "iterations": rows}
+
+
+# ---------------------------------------------------------------------- the grid
+
+def plan(metrics, envs, trials: int, methods) -> list[tuple[str, int, str, str]]:
+    """All cells ``(env, trial, metric, method)`` in run order (an environment at a time)."""
+    return [(env, t, metric, method) for env in envs for t in range(int(trials))
+            for metric in metrics for method in methods]
+
+
+def check_run(out_dir, config: ExperimentConfig, controller_id: dict) -> None:
+    """Write ``out_dir/run.json``, or check that the one there is of this config and controller.
+
+    Raises:
+        ExperimentMismatch: it is not.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    run_file = out / "run.json"
+    mine = {"format": RUN_FORMAT, "version": VERSION, "config": config.to_dict(),
+            "controller": controller_id}
+    if run_file.is_file():
+        theirs = json.loads(run_file.read_text())
+        if theirs.get("config") != mine["config"] or theirs.get("controller") != mine["controller"]:
+            raise ExperimentMismatch(
+                f"{out} holds results of another run (config {theirs.get('config')}, controller "
+                f"{theirs.get('controller')}); use another output directory or delete it")
+    else:
+        _write_json(run_file, mine)
+
+
+def pending(out_dir, metrics, envs, trials: int, methods) -> list[tuple[str, int, str, str]]:
+    """The cells of the plan that ``out_dir`` does not have yet."""
+    cells = Path(out_dir) / "cells"
+    return [c for c in plan(metrics, envs, trials, methods)
+            if not (cells / cell_name(c[2], c[0], c[1], c[3])).is_file()]
+
+
+def run_experiment(out_dir, *, metrics=METRICS, envs=ENVIRONMENTS, trials: int = 3,
+                   methods=("alg2", "random"), controller, controller_id: dict,
+                   config: ExperimentConfig | None = None, progress=None, worlds=None) -> list[str]:
+    """Run every missing cell of ``metrics x envs x trials x methods`` into ``out_dir/cells``.
+
+    Args:
+        controller: the policy (or scripted controller) every trajectory is rendered with.
+        controller_id: JSON-ready identity of it (kind, checkpoint hash) kept in ``run.json``.
+        progress: called as ``progress(n_iterations_done, description)``.
+        worlds: optional ``{env: World}`` (tests pass prebuilt ones); built on demand otherwise.
+    Returns:
+        The names of the cell files written by this call.
+
+    Raises:
+        ExperimentMismatch: ``out_dir`` holds a run of another configuration or controller.
+    """
+    config = config or ExperimentConfig()
+    for m in metrics:
+        if m not in METRICS:
+            raise ValueError(f"unknown metric {m!r}; choose from {', '.join(METRICS)}")
+    for e in envs:
+        if e not in ENVIRONMENTS:
+            raise ValueError(f"unknown environment {e!r}; choose from {', '.join(ENVIRONMENTS)}")
+    for m in methods:
+        if m not in METHODS:
+            raise ValueError(f"unknown method {m!r}; choose from {', '.join(METHODS)}")
+    out = Path(out_dir)
+    cells = out / "cells"
+    cells.mkdir(parents=True, exist_ok=True)
+    check_run(out, config, controller_id)
+    todo = pending(out, metrics, envs, trials, methods)
+    worlds = dict(worlds or {})
+    written = []
+    for env in envs:
+        for trial in range(int(trials)):
+            mine = [c for c in todo if c[0] == env and c[1] == trial]
+            base_file = cells / baselines_name(env, trial)
+            if not mine and base_file.is_file():
+                continue
+            if env not in worlds:
+                from sim.bank import World
+
+                worlds[env] = World.named(env)
+            renderer = PairRenderer(worlds[env], controller, n_agents=config.n_agents, steps=config.steps)
+            evaluator = MetricEvaluator(renderer, eval_seeds(trial, config.eval_seeds))
+            if not base_file.is_file():
+                t0 = time.perf_counter()
+                base = run_baselines(evaluator)
+                _write_json(base_file, {"format": CELL_FORMAT, "version": VERSION, "env": env,
+                                        "trial": trial, "eval_seeds": evaluator.seeds,
+                                        "baselines": base, "eval_s": time.perf_counter() - t0})
+                written.append(base_file.name)
+            for _, _, metric, method in mine:
+                desc = f"{metric}/{env}/t{trial}/{method}"
+
+                def tick(n, desc=desc):
+                    if progress is not None:
+                        progress(n, desc)
+
+                tick(0)
+                t0 = time.perf_counter()
+                cell = run_trial(method, metric, renderer, evaluator, trial, config, progress=tick,
+                                 env=env)
+                cell["wall_s"] = time.perf_counter() - t0
+                name = cell_name(metric, env, trial, method)
+                _write_json(cells / name, cell)
+                written.append(name)
+    return written

@@ -1,0 +1,178 @@
+"""``prefnav oracle``: the oracle preference experiment of SPEC §8 (Fig. 5).
+
+Bad options are reported as :class:`typer.BadParameter` naming the option (exit code 2).
+"""
+from __future__ import annotations
+
+import hashlib
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+app = typer.Typer(add_completion=False)
+
+_METRICS = ("waypointDist", "social", "mixed")
+_ENVS = ("structured", "unstructured", "mixed")
+_METHODS = ("alg2", "random", "pairwisegp")
+
+
+def _choice(value: str, allowed: tuple[str, ...], what: str) -> list[str]:
+    if value == "all":
+        return list(allowed)
+    items = [v.strip() for v in value.split(",") if v.strip()]
+    bad = [v for v in items if v not in allowed]
+    if not items or bad:
+        raise typer.BadParameter(f"unknown {what} {', '.join(map(repr, bad)) or repr(value)}; "
+                                 f"choose from {', '.join(allowed)}, a comma-separated list, or all")
+    return list(dict.fromkeys(items))
+
+
+def _metric_cb(value: str) -> list[str]:
+    return _choice(value, _METRICS, "metric")
+
+
+def _env_cb(value: str) -> list[str]:
+    return _choice(value, _ENVS, "environment")
+
+
+def _methods_cb(value: Optional[str]) -> Optional[list[str]]:
+    return None if value is None else _choice(value, _METHODS, "method")
+
+
+def _controller_cb(value: Optional[str]) -> Optional[str]:
+    if value is not None and value not in ("policy", "scripted"):
+        raise typer.BadParameter(f"{value!r} is not a controller; choose policy or scripted")
+    return value
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def pick_controller(kind: Optional[str], policy: Optional[Path]):
+    """``(controller, identity, message)``; policy when asked or when the checkpoint exists."""
+    from policies import DEFAULT_CHECKPOINT
+
+    path = Path(policy) if policy is not None else DEFAULT_CHECKPOINT
+    if kind is None:
+        kind = "policy" if path.is_file() else "scripted"
+        reason = (f"checkpoint {path} found" if kind == "policy"
+                  else f"no checkpoint at {path}; pass --controller policy --policy PATH for a trained one")
+    else:
+        reason = "--controller " + kind
+    if kind == "scripted":
+        from sim.scripted import ScriptedController
+
+        return ScriptedController(), {"kind": "scripted"}, f"controller: scripted ({reason})"
+    from policies import PolicyLoadError, load_policy
+
+    try:
+        pol = load_policy(path)
+    except PolicyLoadError as exc:
+        raise typer.BadParameter(str(exc), param_hint="'--controller' / '--policy'") from None
+    ident = {"kind": "policy", "checkpoint": path.name, "sha256": _sha256(path), "name": pol.name}
+    return pol, ident, f"controller: policy {path} ({reason})"
+
+
+@app.command()
+def oracle(
+    out: Annotated[Path, typer.Option("--out", help="Directory for cells/, results.json, table.md, figure.png.")],
+    metric: Annotated[str, typer.Option("--metric", callback=_metric_cb,
+                                        help="waypointDist, social, mixed (comma list) or all.")] = "all",
+    env: Annotated[str, typer.Option("--env", callback=_env_cb,
+                                     help="structured, unstructured, mixed (comma list) or all.")] = "all",
+    trials: Annotated[int, typer.Option("--trials", min=1, help="Trials (seeds 0..N-1) per cell.")] = 3,
+    iterations: Annotated[int, typer.Option("--iterations", min=1, max=999,
+                                            help="Iterations of --n-query queries each.")] = 10,
+    controller: Annotated[Optional[str], typer.Option(
+        "--controller", callback=_controller_cb,
+        help="policy or scripted; default: policy when the checkpoint exists, else scripted.")] = None,
+    policy: Annotated[Optional[Path], typer.Option(
+        "--policy", help="Policy checkpoint (default: policies/checkpoints/adaptable.pt).")] = None,
+    methods: Annotated[Optional[str], typer.Option(
+        "--methods", callback=_methods_cb,
+        help="alg2, random, pairwisegp (comma list) or all; default alg2,random plus pairwisegp "
+             "when BoTorch (the bench extra) is installed.")] = None,
+    n_query: Annotated[int, typer.Option("--n-query", min=2, help="Queries per iteration (N_query = N_top).")] = 10,
+    n_update: Annotated[int, typer.Option("--n-update", min=1, help="Algorithm 2's N_update.")] = 10_000,
+    n_sample: Annotated[int, typer.Option("--n-sample", min=2, help="Algorithm 2's N_sample.")] = 3_500,
+    n_forward: Annotated[int, typer.Option("--n-forward", min=1, help="Algorithm 2's N_forward.")] = 50,
+    agents: Annotated[int, typer.Option("--agents", min=1, help="Agents per environment (SPEC §8: 5).")] = 5,
+    steps: Annotated[int, typer.Option("--steps", min=1, help="Steps per trajectory (SPEC §8: 500).")] = 500,
+    eval_seeds: Annotated[int, typer.Option("--eval-seeds", min=1,
+                                            help="Fresh env seeds each evaluated w is scored on.")] = 3,
+    threads: Annotated[int, typer.Option("--threads", min=1, help="torch threads.")] = 1,
+    report_only: Annotated[bool, typer.Option("--report-only",
+                                              help="Only rebuild results.json/table.md/figure.png from OUT/cells.")] = False,
+) -> None:
+    """Run Algorithm 2 (and the comparisons) against the SPEC §8 metric oracle; resumable."""
+    from preference.experiment import (ExperimentConfig, ExperimentMismatch, check_run, pending,
+                                       run_experiment)
+    from preference.report import write_report
+    from preference.search import botorch_available
+
+    if report_only:
+        if not (out / "run.json").is_file():
+            raise typer.BadParameter(f"no experiment in {out} (no run.json)", param_hint="'--out'")
+        results = write_report(out)
+        typer.echo(f"wrote {out}/results.json, table.md, figure.png ({len(results['cells'])} cells)")
+        return
+
+    if methods is None:
+        methods = ["alg2", "random"] + (["pairwisegp"] if botorch_available() else [])
+        if "pairwisegp" not in methods:
+            typer.echo("BoTorch is not installed (pip install 'prefnav[bench]'): PairwiseGP skipped", err=True)
+    elif "pairwisegp" in methods and not botorch_available():
+        raise typer.BadParameter("pairwisegp needs BoTorch: pip install 'prefnav[bench]'",
+                                 param_hint="'--methods'")
+    try:
+        config = ExperimentConfig(iterations=iterations, n_query=n_query, n_update=n_update,
+                                  n_sample=max(n_sample, n_query), n_forward=n_forward,
+                                  n_agents=agents, steps=steps, eval_seeds=eval_seeds)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="the budget options") from None
+
+    import torch
+    from tqdm import tqdm
+
+    torch.set_num_threads(threads)
+    ctrl, ident, message = pick_controller(controller, policy)
+    typer.echo(message, err=True)
+    try:
+        check_run(out, config, ident)
+    except ExperimentMismatch as exc:
+        raise typer.BadParameter(str(exc), param_hint="'--out'") from None
+    n_cells = len(metric) * len(env) * trials * len(methods)
+    n_todo = len(pending(out, metric, env, trials, methods))
+    typer.echo(f"{n_todo} of {n_cells} cells to run ({', '.join(methods)}), {iterations} iterations each",
+               err=True)
+    bar = tqdm(total=n_todo * iterations, unit="it", desc="oracle", file=sys.stderr, dynamic_ncols=True)
+
+    def progress(n, desc):
+        bar.set_postfix_str(desc, refresh=False)
+        bar.update(n)
+
+    try:
+        run_experiment(out, metrics=metric, envs=env, trials=trials, methods=methods, controller=ctrl,
+                       controller_id=ident, config=config, progress=progress)
+    except ExperimentMismatch as exc:
+        raise typer.BadParameter(str(exc), param_hint="'--out'") from None
+    finally:
+        bar.close()
+    results = write_report(out)
+    typer.echo(f"wrote {out / 'results.json'}, {out / 'table.md'}, {out / 'figure.png'}")
+    ch = results.get("checks") or {}
+    if ch:
+        b = ch["alg2_ge_best_baseline"]
+        line = f"at {ch['budget']} queries: Algorithm 2 top-1 >= best baseline in {b['count']}/{b['of']} cells"
+        if "alg2_ge_random" in ch:
+            line += f"; >= random search in {ch['alg2_ge_random']['count']}/{ch['alg2_ge_random']['of']}"
+        if "alg2_ge_pairwisegp" in ch:
+            line += f"; >= PairwiseGP in {ch['alg2_ge_pairwisegp']['count']}/{ch['alg2_ge_pairwisegp']['of']}"
+        typer.echo(line)

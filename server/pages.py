@@ -1,0 +1,106 @@
+"""Pages served from ``frontend/``: the participant landing ``/p/<token>``, the experimenter
+dashboard ``/dashboard`` and its trajectory replay, and the static files they load.
+
+The pages are static files; the server fills in one JSON object (where the viewer listens)
+in place of ``/*PREFNAV_CONFIG*/{}``. Tokens never reach a log: :class:`MaskTokens` rewrites
+``/p/<token>`` in uvicorn's access log, and every page is sent with ``Referrer-Policy:
+no-referrer`` and ``Cache-Control: no-store``.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import re
+from functools import lru_cache
+from pathlib import Path
+
+from fastapi import APIRouter, FastAPI, Request
+from fastapi.responses import HTMLResponse, RedirectResponse
+from fastapi.staticfiles import StaticFiles
+
+from server import services as svc
+from server.api import SessionDep
+
+FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
+PLACEHOLDER = "/*PREFNAV_CONFIG*/{}"
+HEADERS = {"Cache-Control": "no-store", "Referrer-Policy": "no-referrer", "X-Content-Type-Options": "nosniff",
+           "X-Frame-Options": "SAMEORIGIN"}
+
+router = APIRouter(include_in_schema=False)
+
+
+@lru_cache(maxsize=16)
+def _template(name: str) -> str:
+    return (FRONTEND / name).read_text(encoding="utf-8")
+
+
+def viewer_config(request: Request) -> dict:
+    """Where browsers find the viewer: its port (the page's host is used) or a public URL."""
+    viewer = getattr(request.app.state, "viewer", None)
+    settings = request.app.state.settings
+    return {"viserPort": None if viewer is None else viewer.port,
+            "viserUrl": settings.viser_public_url.rstrip("/") if settings.viser_public_url else None}
+
+
+def _page(name: str, config: dict, status_code: int = 200) -> HTMLResponse:
+    cfg = json.dumps(config).replace("</", "<\\/")
+    return HTMLResponse(_template(name).replace(PLACEHOLDER, cfg), status_code=status_code, headers=HEADERS)
+
+
+@router.get("/p/{token}")
+def participant_page(token: str, request: Request, session: SessionDep) -> HTMLResponse:
+    participant = svc.participant_by_token(session, token)
+    if participant is None:
+        return _page("participant.html", {"valid": False, **viewer_config(request)}, status_code=404)
+    study = participant.study
+    return _page("participant.html", {"valid": True, "study": study.name,
+                                      "iterations": study.settings.get("iterations"),
+                                      "pairs": study.settings.get("pairs_per_participant"),
+                                      "watchToVote": bool(study.settings.get("watch_to_vote", True)),
+                                      **viewer_config(request)})
+
+
+@router.get("/dashboard")
+def dashboard_page(request: Request) -> HTMLResponse:
+    return _page("dashboard.html", viewer_config(request))
+
+
+@router.get("/dashboard/replay")
+def replay_page(request: Request) -> HTMLResponse:
+    return _page("replay.html", viewer_config(request))
+
+
+@router.get("/")
+def root() -> RedirectResponse:
+    return RedirectResponse("/dashboard")
+
+
+def mount_static(app: FastAPI) -> None:
+    app.mount("/static", StaticFiles(directory=FRONTEND / "static"), name="static")
+
+
+# ---------------------------------------------------------------- logs
+
+_TOKEN_IN_PATH = re.compile(r"(/p/)[^/?#\s\"]+")
+
+
+def mask(text: str) -> str:
+    return _TOKEN_IN_PATH.sub(r"\1***", text)
+
+
+class MaskTokens(logging.Filter):
+    """Replaces the token of ``/p/<token>`` in access-log records (uvicorn passes the path in args)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple) and record.args:
+            record.args = tuple(mask(a) if isinstance(a, str) else a for a in record.args)
+        elif isinstance(record.msg, str) and "/p/" in record.msg:
+            record.msg = mask(record.msg)
+        return True
+
+
+def install_log_masking() -> None:
+    for name in ("uvicorn.access", "uvicorn.error"):
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, MaskTokens) for f in logger.filters):
+            logger.addFilter(MaskTokens())

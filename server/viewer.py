@@ -1,0 +1,841 @@
+"""The participant viewer: a viser server beside the API, one scene and GUI per browser.
+
+Who is connecting is read from the websocket request path (DESIGN.md, "Participant UI"): the
+landing page ``/p/<token>`` embeds viser's bundled client with ``?websocket=ws://HOST:PORT/<token>``;
+the page's query string never reaches the server, but the websocket path does, and
+:func:`websocket_path` reads it from viser's websocket server (``tests/server/test_viewer.py``
+guards that mechanism for the pinned viser version). Paths:
+
+- ``/<participant token>``: the participant's next pair, votes, waiting and done states.
+- ``/replay/<admin token>/<trajectory id>[/<trajectory id>]``: the experimenter's replay of any
+  trajectory (or two side by side), with their w, no voting.
+
+Per client: both cafes in one scene (B shifted in x), 10 robots per side as one batched mesh
+each, short trails, per-robot speed labels; one synchronised playback (play/pause, scrub,
+1x/2x/4x) driven from Python by a single playback thread for all clients. Robot poses update
+at :data:`FPS`, numbers, labels and the slider at :data:`NUMBERS_HZ`, the plots at
+:data:`PLOT_HZ`, so a client costs little CPU. A reload is a new viser client: the pair comes
+from the database (the participant's first unanswered query) and the playback position and
+"watched to the end" come from :attr:`StudyViewer.progress`, keyed by participant and query,
+never by client id. Votes go through :func:`server.services.cast_vote` in a database session,
+exactly like ``POST /api/me/votes``, then wake the worker.
+
+viser runs GUI callbacks on a thread pool and only prints their exceptions (STYLE.md 9): every
+callback here takes the session lock and logs its own failures.
+"""
+from __future__ import annotations
+
+import functools
+import html
+import logging
+import math
+import threading
+import time
+import uuid
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable
+
+import numpy as np
+
+from server import services as svc
+from server.errors import ServiceError
+from server.models import Participant
+from server.models import Trajectory as TrajRow
+from server.security import token_matches
+from sim import params as P
+from sim.env import T_SOCIAL_MAX
+from sim.layout import Layout, make_layout, rect
+from sim.trajectory import Trajectory, overlay_series
+
+if TYPE_CHECKING:  # viser is imported lazily: the API runs without the viewer too
+    import viser
+
+    from server.db import Database
+
+log = logging.getLogger("prefnav.viewer")
+
+VISER_VERSION = "1.1.1"  #: pinned in pyproject.toml; page and server must match exactly
+FPS = 15.0  #: robot pose updates per second while playing
+NUMBERS_HZ = 4.0  #: overlay numbers, speed labels, slider
+PLOT_HZ = 1.0  #: cumulative time series
+POLL_S = 3.0  #: how often a waiting participant's state is checked
+CONFIRM_S = 1.2  #: how long the vote confirmation shows before the next pair
+TRAIL_STEPS = 12  #: trail length in steps (1.8 s)
+GAP = 3.0  #: metres between the two cafes
+SPEEDS = {"1×": 1.0, "2×": 2.0, "4×": 4.0}
+SIDE_COLOR = {"A": (37, 99, 235), "B": (234, 88, 12)}
+SIDE_HEX = {"A": "#2563eb", "B": "#ea580c"}
+STOP_COLOR = (220, 38, 38)
+WALL_HEIGHT = 0.9
+ROBOT_HEIGHT = 0.3
+KIND_COLOR = {"table": (196, 160, 120), "chair": (140, 105, 80), "counter": (110, 116, 140),
+              "door": (150, 120, 90), "wall": (200, 204, 212)}
+FLOOR_COLOR = {"A": (233, 238, 247), "B": (247, 238, 230)}
+
+
+# ---------------------------------------------------------------- who is connecting
+
+def websocket_path(server: "viser.ViserServer", client_id: int) -> str | None:
+    """The request path (with any query) of a client's websocket, e.g. ``/<token>``.
+
+    viser 1.1 has no public API for it: its websocket server keeps each live
+    ``websockets`` connection in ``_live_connections[client_id]``, whose ``request.path``
+    is the path the browser asked for. Guarded by ``tests/server/test_viewer.py``.
+    """
+    conns = getattr(server._websock_server, "_live_connections", None)
+    conn = None if conns is None else conns.get(client_id)
+    request = getattr(conn, "request", None)
+    return getattr(request, "path", None)
+
+
+@dataclass(frozen=True)
+class Route:
+    kind: str  #: participant | replay | invalid
+    token: str = ""
+    trajectory_ids: tuple[int, ...] = ()
+
+
+def parse_route(path: str | None) -> Route:
+    """``/<token>`` or ``/replay/<admin token>/<id>[/<id>]``; anything else is invalid."""
+    if not path:
+        return Route("invalid")
+    parts = [p for p in path.partition("?")[0].split("/") if p]
+    if len(parts) == 1 and parts[0] != "replay":
+        return Route("participant", parts[0])
+    if len(parts) in (3, 4) and parts[0] == "replay" and all(p.isdigit() for p in parts[2:]):
+        return Route("replay", parts[1], tuple(int(p) for p in parts[2:]))
+    return Route("invalid")
+
+
+# ---------------------------------------------------------------- geometry
+
+def _extrude(poly: np.ndarray, z0: float, z1: float) -> tuple[np.ndarray, np.ndarray]:
+    """A convex polygon ``(m, 2)`` extruded from z0 to z1: vertices ``(2m, 3)``, faces ``(F, 3)``."""
+    poly = np.asarray(poly, dtype=np.float64)
+    x, y = poly[:, 0], poly[:, 1]
+    if 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) < 0:  # make it counter-clockwise
+        poly = poly[::-1]
+    m = len(poly)
+    verts = np.concatenate([np.c_[poly, np.full(m, z0)], np.c_[poly, np.full(m, z1)]])
+    faces = [[m, m + i, m + i + 1] for i in range(1, m - 1)]  # top
+    faces += [[0, i + 1, i] for i in range(1, m - 1)]  # bottom
+    for i in range(m):
+        j = (i + 1) % m
+        faces += [[i, j, m + j], [i, m + j, m + i]]
+    return verts, np.asarray(faces, dtype=np.uint32)
+
+
+def _merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    verts, faces, off = [], [], 0
+    for v, f in parts:
+        verts.append(v)
+        faces.append(f + off)
+        off += len(v)
+    return np.concatenate(verts).astype(np.float32), np.concatenate(faces).astype(np.uint32)
+
+
+@functools.lru_cache(maxsize=8)
+def cafe_meshes(layout_name: str) -> tuple[Layout, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """The layout (seed 0, as rendered) and one merged mesh per kind: walls, tables, chairs ..."""
+    layout = make_layout(layout_name, 0)
+    kinds: dict[str, list] = {}
+    for x1, y1, x2, y2 in np.asarray(layout.walls, dtype=np.float64):
+        length = math.hypot(x2 - x1, y2 - y1)
+        box = rect((x1 + x2) / 2, (y1 + y2) / 2, length + 0.1, 0.1, math.atan2(y2 - y1, x2 - x1))
+        kinds.setdefault("wall", []).append(_extrude(box, 0.0, WALL_HEIGHT))
+    for ob in layout.obstacles:
+        height = min(ob.height, WALL_HEIGHT + 0.3)
+        kinds.setdefault(ob.kind, []).append(_extrude(ob.polygon, 0.0, height))
+    return layout, {k: _merge(v) for k, v in kinds.items()}
+
+
+def _robot_mesh() -> tuple[np.ndarray, np.ndarray]:
+    """A 0.5 m square robot with a nose at +x so the heading reads at a glance."""
+    body = _extrude(rect(0.0, 0.0, 0.5, 0.5), 0.02, ROBOT_HEIGHT)
+    nose = _extrude(rect(0.3, 0.0, 0.12, 0.22), 0.08, ROBOT_HEIGHT - 0.06)
+    return _merge([body, nose])
+
+
+def _quat_z(theta: np.ndarray) -> np.ndarray:
+    """wxyz quaternions of rotations by ``theta`` about +z: ``(N,) -> (N, 4)``."""
+    h = 0.5 * np.asarray(theta, dtype=np.float64)
+    return np.stack([np.cos(h), np.zeros_like(h), np.zeros_like(h), np.sin(h)], axis=-1)
+
+
+# ---------------------------------------------------------------- data of a side
+
+@dataclass
+class SideData:
+    """What one side of a pair shows: motion and SPEC §9 overlay numbers, as arrays."""
+
+    trajectory_id: int
+    layout: str
+    dt: float
+    poses: np.ndarray  # (T+1, N, 3)
+    v: np.ndarray  # (T, N) m/s
+    stopped: np.ndarray  # (T, N) bool, stop or collision
+    t_social: np.ndarray  # (T, N) s
+    cum: dict[str, np.ndarray]  # (T,) cum_waypointDist, cum_stop, cum_socialTimeScore
+    w: list[float] | None = None  # shown only in the experimenter's replay
+
+    @property
+    def steps(self) -> int:
+        return int(self.v.shape[0])
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.v.shape[1])
+
+    @classmethod
+    def from_row(cls, row: TrajRow, with_w: bool = False) -> "SideData":
+        traj = Trajectory.from_bytes(row.data)
+        ov = overlay_series(traj)
+        return cls(trajectory_id=row.id, layout=traj.layout, dt=float(traj.dt),
+                   poses=np.asarray(traj.poses, dtype=np.float64), v=ov["v"], stopped=ov["r_stop"] < 0,
+                   t_social=ov["t_social"],
+                   cum={k: ov[k] for k in ("cum_waypointDist", "cum_stop", "cum_socialTimeScore")},
+                   w=[float(x) for x in row.w] if with_w else None)
+
+
+@dataclass
+class PairData:
+    query_id: int | None  # None in a replay
+    sides: dict[str, SideData]
+    title: str
+    subtitle: str
+    watch_to_vote: bool = True
+
+    @property
+    def steps(self) -> int:
+        return max(s.steps for s in self.sides.values())
+
+
+@dataclass
+class PairProgress:
+    """Per participant and query: what a reload resumes (position, speed, watched frontier)."""
+
+    step: float = 0.0
+    watched: float = 0.0
+    speed: str = "1×"
+
+
+# ---------------------------------------------------------------- formatting
+
+def _num(x: float, digits: int = 1) -> str:
+    """``-1234.5 -> '−1,235'``: thousands separated, one decimal below 100, a real minus sign."""
+    s = f"{x:,.0f}" if abs(x) >= 100 else f"{x:.{digits}f}"
+    return s.replace("-", "−")
+
+
+def numbers_at(side: SideData, k: int) -> dict[str, str]:
+    """The overlay numbers of step ``k`` (0-based; ``k < 0`` is before the first step)."""
+    if k < 0:
+        return {"speed": "—", "r_stop": "0", "t_social": "—", "cum_waypointDist": "0.0", "cum_stop": "0",
+                "cum_socialTimeScore": "0.0"}
+    k = min(k, side.steps - 1)
+    stopped = int(side.stopped[k].sum())
+    t_min = float(side.t_social[k].min())
+    t_txt = f"≥ {T_SOCIAL_MAX:.0f} s" if t_min >= T_SOCIAL_MAX - 1e-6 else f"{t_min:.1f} s"
+    return {
+        "speed": f"{float(side.v[k].mean()):.2f} m/s",
+        "r_stop": _num(-stopped, 0) + (f" ({stopped} stopped)" if stopped else ""),
+        "t_social": t_txt,
+        "cum_waypointDist": _num(float(side.cum["cum_waypointDist"][k]), 1),
+        "cum_stop": _num(float(side.cum["cum_stop"][k]), 0),
+        "cum_socialTimeScore": _num(float(side.cum["cum_socialTimeScore"][k]), 1),
+    }
+
+
+ROWS = (
+    ("speed", "Average speed", "o_velocity, mean of the robots"),
+    ("r_stop", "Stopped robots now", "r_stop, −1 per robot stopped or bumping"),
+    ("t_social", "Shortest time to collision", "t_social, smallest of the robots"),
+    ("cum_waypointDist", "Total progress", "Σ r_waypointDist so far, higher is faster"),
+    ("cum_stop", "Total stops", "Σ r_stop so far"),
+    ("cum_socialTimeScore", "Total closeness", "Σ r_socialTimeScore so far, 0 is best"),
+)
+
+
+def numbers_html(sides: dict[str, SideData], k: int) -> str:
+    vals = {name: numbers_at(s, k) for name, s in sides.items()}
+    head = "".join(f'<th style="color:{SIDE_HEX[n]};text-align:right;padding:2px 6px">{n}</th>' for n in vals)
+    rows = []
+    for key, label, hint in ROWS:
+        cells = "".join(f'<td style="text-align:right;padding:2px 6px;font-variant-numeric:tabular-nums;'
+                        f'white-space:nowrap">{html.escape(v[key])}</td>' for v in vals.values())
+        rows.append(f'<tr title="{html.escape(hint)}"><td style="padding:2px 4px">{label}'
+                    f'<div style="font-size:0.72em;opacity:0.65">{html.escape(hint)}</div></td>{cells}</tr>')
+    return ('<table style="width:100%;border-collapse:collapse;font-size:0.85em">'
+            f'<tr><th></th>{head}</tr>{"".join(rows)}</table>')
+
+
+# ---------------------------------------------------------------- one browser
+
+@dataclass
+class ClientSession:
+    """State of one connected browser (one viser client)."""
+
+    client: "viser.ClientHandle"
+    route: Route
+    participant_id: int | None = None
+    mode: str = "init"  #: init | pair | waiting | done | confirm | invalid | replay
+    pair: PairData | None = None
+    progress: PairProgress = field(default_factory=PairProgress)
+    playing: bool = False
+    step: float = 0.0
+    last_poll: float = 0.0
+    confirm_until: float = 0.0
+    voting: bool = False
+    dirty_frame: bool = True
+    dirty_numbers: bool = True
+    dirty_plots: bool = True
+    last_numbers: float = 0.0
+    last_plots: float = 0.0
+    layout_built: str | None = None
+    gui: dict = field(default_factory=dict)
+    scene: dict = field(default_factory=dict)
+    last_colors: dict = field(default_factory=dict)
+    lock: threading.RLock = field(default_factory=threading.RLock)
+
+    @property
+    def can_vote(self) -> bool:
+        if self.pair is None or self.pair.query_id is None or self.mode != "pair" or self.voting:
+            return False
+        return (not self.pair.watch_to_vote) or self.progress.watched >= self.pair.steps - 1e-6
+
+
+def _guarded(fn: Callable) -> Callable:
+    """viser only prints callback exceptions; log them with the context."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except Exception:  # noqa: BLE001 - a viewer callback must never die silently
+            log.exception("viewer callback %s failed", fn.__name__)
+            return None
+
+    return wrapper
+
+
+class StudyViewer:
+    """The viser server of the study: builds each client's scene and GUI and plays them back."""
+
+    def __init__(self, db: "Database", notify: Callable[[], None], host: str = "127.0.0.1", port: int = 8080,
+                 admin_token: str | None = None):
+        self.db, self.notify, self.host, self.requested_port = db, notify, host, port
+        self.admin_token = admin_token
+        self.server: "viser.ViserServer | None" = None
+        self.sessions: dict[int, ClientSession] = {}
+        self.progress: dict[tuple[int, int], PairProgress] = {}
+        self._side_cache: OrderedDict[tuple[int, bool], SideData] = OrderedDict()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._robot = _robot_mesh()
+
+    # ------------------------------------------------------------ lifecycle
+
+    @property
+    def port(self) -> int | None:
+        return None if self.server is None else self.server.get_port()
+
+    def start(self) -> "StudyViewer":
+        import viser
+
+        if viser.__version__ != VISER_VERSION:
+            log.warning("viser %s installed, the viewer was written for %s", viser.__version__, VISER_VERSION)
+        self.server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=False)
+        self.server.gui.configure_theme(control_width="large", show_logo=False, show_share_button=False,
+                                        dark_mode=False, brand_color=(37, 99, 235))
+        self.server.gui.main_panel.dock_right()  # the panel beside the scene, never over cafe B
+        self.server.gui.main_panel.set_width(400)
+        self.server.scene.set_up_direction("+z")
+        self.server.initial_camera.position = (15.5, -10.0, 17.0)
+        self.server.initial_camera.look_at = (15.5, 4.0, 0.0)
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+        self._thread = threading.Thread(target=self._loop, name="prefnav-viewer", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        if self.server is not None:
+            self.server.stop()
+
+    # ------------------------------------------------------------ connect
+
+    @_guarded
+    def _on_connect(self, client: "viser.ClientHandle") -> None:
+        route = parse_route(websocket_path(self.server, client.client_id))
+        sess = ClientSession(client=client, route=route)
+        with sess.lock:
+            client.scene.set_up_direction("+z")
+            client.camera.position = (15.5, -10.0, 17.0)
+            client.camera.look_at = (15.5, 4.0, 0.0)
+            self._build_gui(sess)
+            if route.kind == "participant":
+                pid = self._participant_id(route.token)
+                if pid is None:
+                    self._show_invalid(sess, "This link is not valid. Please use the link you were given.")
+                else:
+                    sess.participant_id = pid
+                    self._load_next(sess)
+            elif route.kind == "replay":
+                self._load_replay(sess)
+            else:
+                self._show_invalid(sess, "Open this viewer from your study link.")
+        with self._lock:
+            self.sessions[client.client_id] = sess
+
+    @_guarded
+    def _on_disconnect(self, client: "viser.ClientHandle") -> None:
+        with self._lock:
+            sess = self.sessions.pop(client.client_id, None)
+        if sess is not None:
+            with sess.lock:
+                sess.progress.step = sess.step
+
+    def _participant_id(self, token: str) -> int | None:
+        with self.db.session() as s:
+            p = svc.participant_by_token(s, token)
+            return None if p is None else p.id
+
+    def _side(self, s, traj_id: int, with_w: bool = False) -> SideData:
+        key = (traj_id, with_w)
+        with self._lock:
+            hit = self._side_cache.get(key)
+            if hit is not None:
+                self._side_cache.move_to_end(key)
+                return hit
+        row = s.get(TrajRow, traj_id)
+        if row is None:
+            raise LookupError(f"no trajectory {traj_id}")
+        side = SideData.from_row(row, with_w)
+        with self._lock:
+            self._side_cache[key] = side
+            while len(self._side_cache) > 64:
+                self._side_cache.popitem(last=False)
+        return side
+
+    # ------------------------------------------------------------ GUI
+
+    def _build_gui(self, sess: ClientSession) -> None:
+        gui, g = sess.client.gui, sess.gui
+        g["status"] = gui.add_markdown("Loading …")
+        with gui.add_folder("Playback") as folder:
+            g["playback"] = folder
+            g["play"] = gui.add_button("Play", icon=_icon("PLAYER_PLAY"), color=(37, 99, 235))
+            g["slider"] = gui.add_slider("Time (s)", min=0.0, max=1.0, step=0.15, initial_value=0.0)
+            g["speed"] = gui.add_button_group("Speed: 1×", options=tuple(SPEEDS))
+            g["clock"] = gui.add_markdown("")
+        with gui.add_folder("Your judgement") as folder:
+            g["vote_folder"] = folder
+            g["vote_hint"] = gui.add_markdown("")
+            g["vote_A"] = gui.add_button("A is better", color=SIDE_COLOR["A"], disabled=True)
+            g["vote_B"] = gui.add_button("B is better", color=SIDE_COLOR["B"], disabled=True)
+        with gui.add_folder("Numbers now") as folder:
+            g["numbers_folder"] = folder
+            g["numbers"] = gui.add_html("")
+        with gui.add_folder("Totals over time", expand_by_default=True) as folder:
+            g["plots_folder"] = folder
+            g["plots"] = {}
+        g["message"] = gui.add_markdown("", visible=False)
+
+        g["play"].on_click(lambda e: self._toggle_play(sess))
+        g["slider"].on_update(lambda e: self._scrub(sess, e))
+        g["speed"].on_click(lambda e: self._set_speed(sess, e.target.value))
+        g["vote_A"].on_click(lambda e: self._vote(sess, "A"))
+        g["vote_B"].on_click(lambda e: self._vote(sess, "B"))
+
+    def _set_visible(self, sess: ClientSession, pair_ui: bool, message: str | None) -> None:
+        g = sess.gui
+        for key in ("playback", "numbers_folder", "plots_folder"):
+            g[key].visible = pair_ui
+        g["vote_folder"].visible = pair_ui and sess.route.kind == "participant"
+        g["message"].visible = message is not None
+        if message is not None:
+            g["message"].content = message
+
+    def _show_invalid(self, sess: ClientSession, message: str) -> None:
+        sess.mode = "invalid"
+        sess.gui["status"].content = "### Cafe robot study"
+        self._set_visible(sess, False, message)
+
+    # ------------------------------------------------------------ states
+
+    def _load_next(self, sess: ClientSession) -> None:
+        """Show the participant's next pair, or the waiting / done state (holding sess.lock)."""
+        sess.last_poll = time.monotonic()
+        with self.db.session() as s:
+            p = s.get(Participant, sess.participant_id)
+            if p is None:
+                self._show_invalid(sess, "This link is no longer valid.")
+                return
+            nxt = svc.next_for(s, p)
+            if nxt["status"] != "pair":
+                self._clear_pair(sess)
+                sess.mode = nxt["status"]
+                done = nxt["status"] == "done"
+                sess.gui["status"].content = "### Done, thank you!" if done else "### Waiting for the next round"
+                self._set_visible(sess, False, nxt["message"] + ("" if done else "\n\nYou can keep this page open."))
+                return
+            q = nxt["query"]
+            if sess.pair is not None and sess.pair.query_id == q.id and sess.mode == "pair":
+                return
+            a_id, b_id = svc.sides(q)
+            sides = {"A": self._side(s, a_id), "B": self._side(s, b_id)}
+            settings = p.study.settings
+            if q.kind == svc.VALIDATION:
+                round_txt = "Final check round"
+            else:
+                round_txt = f"Round {q.iteration} of {settings['iterations']}"
+            pair = PairData(query_id=q.id, sides=sides,
+                            title=f"Pair {nxt['pair_number']} of {nxt['pairs_this_round']} this round",
+                            subtitle=round_txt, watch_to_vote=bool(settings.get("watch_to_vote", True)))
+            key = (p.id, q.id)
+        with self._lock:
+            progress = self.progress.setdefault(key, PairProgress())
+        self._show_pair(sess, pair, progress)
+
+    def _load_replay(self, sess: ClientSession) -> None:
+        with self.db.session() as s:
+            stored = svc.admin_token_hash(s, self.admin_token)
+            if stored is None or not token_matches(sess.route.token, stored):
+                self._show_invalid(sess, "Replay needs the experimenter's token: open it from the dashboard.")
+                return
+            try:
+                sides = {name: self._side(s, tid, with_w=True) for name, tid in zip("AB", sess.route.trajectory_ids)}
+            except LookupError as exc:
+                self._show_invalid(sess, str(exc))
+                return
+        ids = ", ".join(f"{n} = #{sd.trajectory_id}" for n, sd in sides.items())
+        pair = PairData(query_id=None, sides=sides, title="Replay", subtitle=f"Trajectories {ids}",
+                        watch_to_vote=False)
+        sess.mode = "replay"
+        self._show_pair(sess, pair, PairProgress())
+        wtxt = "\n".join(f"- **{n}**: " + ", ".join(f"{nm.removeprefix('w_')} {x:.2f}{(' ' + u) if u else ''}"
+                                                    for nm, x, u in zip(P.NAMES, sd.w, P.UNITS))
+                         for n, sd in sides.items())
+        sess.gui["message"].content = wtxt
+        sess.gui["message"].visible = True
+
+    def _clear_pair(self, sess: ClientSession) -> None:
+        for h in sess.scene.pop("dynamic", []):
+            h.remove()
+        for h in sess.gui["plots"].values():
+            h.remove()
+        sess.gui["plots"] = {}
+        sess.pair = None
+        sess.playing = False
+
+    def _show_pair(self, sess: ClientSession, pair: PairData, progress: PairProgress) -> None:
+        self._clear_pair(sess)
+        sess.pair, sess.progress = pair, progress
+        sess.mode = "pair" if pair.query_id is not None else "replay"
+        sess.step = min(progress.step, pair.steps)
+        sess.voting = False
+        g = sess.gui
+        g["status"].content = f"### {pair.title}\n{pair.subtitle}"
+        self._set_visible(sess, True, None)
+        dt = next(iter(pair.sides.values())).dt
+        g["slider"].max = round(pair.steps * dt, 2)
+        g["slider"].step = dt
+        g["slider"].value = round(sess.step * dt, 2)
+        g["speed"].label = f"Speed: {progress.speed}"
+        g["play"].label, g["play"].icon = "Play", _icon("PLAYER_PLAY")
+        self._build_static(sess, pair)
+        self._build_dynamic(sess, pair)
+        self._build_plots(sess, pair)
+        self._update_vote_ui(sess)
+        sess.dirty_frame = sess.dirty_numbers = sess.dirty_plots = True
+        self._render_frame(sess)
+        self._render_numbers(sess)
+        self._render_plots(sess)
+
+    def _update_vote_ui(self, sess: ClientSession) -> None:
+        g, pair = sess.gui, sess.pair
+        if pair is None or pair.query_id is None:
+            return
+        ok = sess.can_vote
+        g["vote_A"].disabled = g["vote_B"].disabled = not ok
+        if sess.voting:
+            g["vote_hint"].content = "Saving your vote …"
+        elif ok:
+            g["vote_hint"].content = "Which robots behave better **for a cafe**? You can replay before voting."
+        else:
+            g["vote_hint"].content = "Press **Play** and watch both runs to the end; then the buttons turn on."
+
+    # ------------------------------------------------------------ scene
+
+    def _offsets(self, pair: PairData) -> dict[str, float]:
+        layout, _ = cafe_meshes(next(iter(pair.sides.values())).layout)
+        x0, _, x1, _ = layout.bounds
+        return {"A": 0.0, "B": (x1 - x0) + GAP}
+
+    def _build_static(self, sess: ClientSession, pair: PairData) -> None:
+        name = next(iter(pair.sides.values())).layout
+        if sess.layout_built == name and len(sess.scene.get("static", [])) and \
+                sess.scene.get("static_sides") == tuple(pair.sides):
+            return
+        for h in sess.scene.pop("static", []):
+            h.remove()
+        scene = sess.client.scene
+        layout, meshes = cafe_meshes(name)
+        x0, y0, x1, y1 = layout.bounds
+        handles = []
+        for side, off in self._offsets(pair).items():
+            if side not in pair.sides:
+                continue
+            root = f"/{side}"
+            handles.append(scene.add_frame(root, position=(off, 0.0, 0.0), show_axes=False))
+            handles.append(scene.add_box(f"{root}/floor", color=FLOOR_COLOR[side],
+                                         dimensions=(x1 - x0 + 0.2, y1 - y0 + 0.2, 0.04),
+                                         position=((x0 + x1) / 2, (y0 + y1) / 2, -0.02),
+                                         cast_shadow=False, receive_shadow=False))
+            for kind, (v, f) in meshes.items():
+                handles.append(scene.add_mesh_simple(f"{root}/{kind}", v, f, color=KIND_COLOR.get(kind, (160, 160, 160)),
+                                                     flat_shading=True, cast_shadow=False, receive_shadow=False))
+            handles.append(scene.add_label(f"{root}/title", f"Robots {side}", position=((x0 + x1) / 2, y1 + 0.4, 1.2),
+                                           anchor="bottom-center", font_screen_scale=2.2))
+        sess.scene["static"] = handles
+        sess.scene["static_sides"] = tuple(pair.sides)
+        sess.layout_built = name
+
+    def _build_dynamic(self, sess: ClientSession, pair: PairData) -> None:
+        scene = sess.client.scene
+        v, f = self._robot
+        handles, robots, trails, labels = [], {}, {}, {}
+        for side, sd in pair.sides.items():
+            n = sd.n_agents
+            pose = sd.poses[0]
+            robots[side] = scene.add_batched_meshes_simple(
+                f"/{side}/robots", v, f, batched_wxyzs=_quat_z(pose[:, 2]),
+                batched_positions=np.c_[pose[:, :2], np.zeros(n)],
+                batched_colors=np.tile(SIDE_COLOR[side], (n, 1)), flat_shading=True, lod="off",
+                cast_shadow=False, receive_shadow=False)
+            trails[side] = scene.add_line_segments(
+                f"/{side}/trails", np.zeros((n * TRAIL_STEPS, 2, 3), dtype=np.float32),
+                colors=tuple(int(0.55 * c + 0.45 * 255) for c in SIDE_COLOR[side]), thickness=0.06)
+            labels[side] = [scene.add_label(f"/{side}/speed/{i}", "", position=(pose[i, 0], pose[i, 1], 0.45),
+                                            anchor="bottom-center", font_screen_scale=0.75) for i in range(n)]
+            handles += [robots[side], trails[side], *labels[side]]
+            sess.last_colors[side] = None
+        sess.scene.update(dynamic=handles, robots=robots, trails=trails, labels=labels)
+
+    def _build_plots(self, sess: ClientSession, pair: PairData) -> None:
+        gui = sess.client.gui
+        series = [{"label": "t (s)"}] + [{"label": side, "stroke": SIDE_HEX[side], "width": 2}
+                                          for side in pair.sides]
+        plots = {}
+        with sess.gui["plots_folder"]:
+            for key, title in (("cum_waypointDist", "Total progress (Σ r_waypointDist)"),
+                               ("cum_stop", "Total stops (Σ r_stop)"),
+                               ("cum_socialTimeScore", "Total closeness (Σ r_socialTimeScore)")):
+                empty = tuple(np.zeros(1) for _ in range(len(pair.sides) + 1))
+                plots[key] = gui.add_uplot(data=empty, series=tuple(series), title=title, height=130,
+                                           scales={"x": {"time": False, "auto": True}},
+                                           legend={"show": False}, cursor={"show": False})
+        sess.gui["plots"] = plots
+
+    # ------------------------------------------------------------ rendering
+
+    def _render_frame(self, sess: ClientSession) -> None:
+        pair = sess.pair
+        if pair is None:
+            return
+        s = sess.step
+        with sess.client.atomic():
+            for side, sd in pair.sides.items():
+                T = sd.steps
+                sc = min(s, T)
+                i0 = int(math.floor(sc))
+                i1 = min(i0 + 1, T)
+                frac = sc - i0
+                p0, p1 = sd.poses[i0], sd.poses[i1]
+                xy = p0[:, :2] + frac * (p1[:, :2] - p0[:, :2])
+                dth = np.angle(np.exp(1j * (p1[:, 2] - p0[:, 2])))
+                th = p0[:, 2] + frac * dth
+                robots = sess.scene["robots"][side]
+                robots.batched_positions = np.c_[xy, np.zeros(len(xy))].astype(np.float32)
+                robots.batched_wxyzs = _quat_z(th).astype(np.float32)
+                k = min(max(int(round(sc)) - 1, 0), T - 1)
+                stopped = sd.stopped[k] if sc >= 1 else np.zeros(sd.n_agents, bool)
+                key = stopped.tobytes()
+                if sess.last_colors.get(side) != key:
+                    colors = np.where(stopped[:, None], np.array(STOP_COLOR), np.array(SIDE_COLOR[side]))
+                    robots.batched_colors = colors.astype(np.uint8)
+                    sess.last_colors[side] = key
+                idx = np.clip(np.arange(i0 - TRAIL_STEPS + 1, i0 + 1), 0, T)
+                pts = sd.poses[idx, :, :2]  # (K, N, 2)
+                pts = np.concatenate([pts, xy[None]], axis=0)
+                seg = np.stack([pts[:-1], pts[1:]], axis=2)  # (K, N, 2, 2)
+                seg = np.concatenate([seg, np.full(seg.shape[:-1] + (1,), 0.03)], axis=-1)
+                sess.scene["trails"][side].points = seg.reshape(-1, 2, 3).astype(np.float32)
+                for i, lab in enumerate(sess.scene["labels"][side]):
+                    lab.position = (float(xy[i, 0]), float(xy[i, 1]), 0.45)
+        sess.dirty_frame = False
+
+    def _render_numbers(self, sess: ClientSession) -> None:
+        pair = sess.pair
+        if pair is None:
+            return
+        g = sess.gui
+        k = int(round(sess.step)) - 1
+        g["numbers"].content = numbers_html(pair.sides, k)
+        dt = next(iter(pair.sides.values())).dt
+        g["clock"].content = f"**{sess.step * dt:.1f} s** of {pair.steps * dt:.1f} s · step {int(round(sess.step))} of {pair.steps}"
+        g["slider"].value = round(sess.step * dt, 2)  # our own updates are ignored by _scrub
+        for side, sd in pair.sides.items():
+            kk = min(max(k, 0), sd.steps - 1)
+            for i, lab in enumerate(sess.scene["labels"][side]):
+                text = "" if k < 0 else f"{sd.v[kk, i]:.1f} m/s"
+                if lab.text != text:
+                    lab.text = text
+        sess.dirty_numbers = False
+        sess.last_numbers = time.monotonic()
+
+    def _render_plots(self, sess: ClientSession) -> None:
+        pair = sess.pair
+        if pair is None or not sess.gui["plots"]:
+            return
+        dt = next(iter(pair.sides.values())).dt
+        k = max(int(round(sess.step)), 1)
+        x = np.arange(1, k + 1, dtype=np.float64) * dt
+        for key, plot in sess.gui["plots"].items():
+            ys = []
+            for sd in pair.sides.values():
+                y = sd.cum[key][: min(k, sd.steps)]
+                ys.append(np.pad(y, (0, k - len(y)), mode="edge").astype(np.float64))
+            plot.data = (x, *ys)
+        sess.dirty_plots = False
+        sess.last_plots = time.monotonic()
+
+    # ------------------------------------------------------------ callbacks
+
+    @_guarded
+    def _toggle_play(self, sess: ClientSession) -> None:
+        with sess.lock:
+            if sess.pair is None:
+                return
+            if sess.playing:
+                sess.playing = False
+            else:
+                if sess.step >= sess.pair.steps - 1e-6:
+                    sess.step = 0.0
+                sess.playing = True
+            g = sess.gui
+            g["play"].label = "Pause" if sess.playing else "Play"
+            g["play"].icon = _icon("PLAYER_PAUSE" if sess.playing else "PLAYER_PLAY")
+            sess.dirty_frame = sess.dirty_numbers = sess.dirty_plots = True
+
+    @_guarded
+    def _scrub(self, sess: ClientSession, event) -> None:
+        if event.client is None:  # our own slider updates during playback
+            return
+        with sess.lock:
+            if sess.pair is None:
+                return
+            dt = next(iter(sess.pair.sides.values())).dt
+            sess.step = float(np.clip(event.target.value / dt, 0, sess.pair.steps))
+            sess.progress.step = sess.step
+            sess.dirty_frame = sess.dirty_numbers = sess.dirty_plots = True
+
+    @_guarded
+    def _set_speed(self, sess: ClientSession, value: str) -> None:
+        with sess.lock:
+            if value in SPEEDS:
+                sess.progress.speed = value
+                sess.gui["speed"].label = f"Speed: {value}"
+
+    @_guarded
+    def _vote(self, sess: ClientSession, choice: str) -> None:
+        with sess.lock:
+            if not sess.can_vote:
+                return
+            sess.voting = True
+            sess.playing = False
+            self._update_vote_ui(sess)
+            qid = sess.pair.query_id
+            request_id = f"viser-{qid}-{choice}-{uuid.uuid4().hex[:16]}"
+            try:
+                with self.db.session() as s:
+                    p = s.get(Participant, sess.participant_id)
+                    svc.cast_vote(s, p, qid, choice, request_id)
+                # committed: the vote is acknowledged only now
+                self.notify()
+                text = f"### Thank you!\nYour vote **{choice} is better** is saved. The next pair comes in a moment …"
+            except ServiceError as exc:
+                log.info("vote on query %s not stored: %s", qid, exc.message)
+                text = f"### This pair is already answered\n{exc.message}"
+            with self._lock:
+                self.progress.pop((sess.participant_id, qid), None)
+            self._clear_pair(sess)
+            sess.mode = "confirm"
+            sess.confirm_until = time.monotonic() + CONFIRM_S
+            sess.gui["status"].content = text
+            self._set_visible(sess, False, None)
+            sess.voting = False
+
+    # ------------------------------------------------------------ playback thread
+
+    def _loop(self) -> None:
+        last = time.monotonic()
+        period = 1.0 / FPS
+        while not self._stop.wait(period):
+            now = time.monotonic()
+            elapsed, last = now - last, now
+            with self._lock:
+                sessions = list(self.sessions.values())
+            for sess in sessions:
+                try:
+                    self._tick(sess, now, elapsed)
+                except Exception:  # noqa: BLE001 - one broken client must not stop the others
+                    log.exception("viewer tick failed for client %s", sess.client.client_id)
+
+    def _tick(self, sess: ClientSession, now: float, elapsed: float) -> None:
+        if not sess.lock.acquire(blocking=False):
+            return  # a callback is busy with this client; next tick
+        try:
+            if sess.mode == "confirm" and now >= sess.confirm_until:
+                self._load_next(sess)
+                return
+            if sess.mode == "waiting" and now - sess.last_poll >= POLL_S:
+                self._load_next(sess)
+                return
+            pair = sess.pair
+            if pair is None:
+                return
+            if sess.playing:
+                dt = next(iter(pair.sides.values())).dt
+                start = sess.step
+                sess.step = min(float(pair.steps), start + SPEEDS[sess.progress.speed] * elapsed / dt)
+                if start <= sess.progress.watched + 1.0:  # continuous playback extends what was watched
+                    was_ok = sess.can_vote
+                    sess.progress.watched = max(sess.progress.watched, sess.step)
+                    if sess.can_vote != was_ok:
+                        self._update_vote_ui(sess)
+                sess.progress.step = sess.step
+                if sess.step >= pair.steps:
+                    sess.playing = False
+                    sess.gui["play"].label, sess.gui["play"].icon = "Play again", _icon("PLAYER_PLAY")
+                    sess.dirty_numbers = sess.dirty_plots = True
+                sess.dirty_frame = True
+            if sess.dirty_frame:
+                self._render_frame(sess)
+            if sess.dirty_numbers or (sess.playing and now - sess.last_numbers >= 1.0 / NUMBERS_HZ):
+                self._render_numbers(sess)
+            if sess.dirty_plots or (sess.playing and now - sess.last_plots >= 1.0 / PLOT_HZ):
+                self._render_plots(sess)
+        finally:
+            sess.lock.release()
+
+
+def _icon(name: str):
+    import viser
+
+    return getattr(viser.Icon, name)

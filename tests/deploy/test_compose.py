@@ -1,0 +1,64 @@
+"""docker-compose.yml and the Dockerfile, checked without a Docker engine."""
+from __future__ import annotations
+
+import json
+import re
+import shlex
+from pathlib import Path
+
+import jsonschema
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+HERE = Path(__file__).resolve().parent
+
+
+def _compose() -> dict:
+    return yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+
+
+def test_compose_file_is_valid_against_the_compose_spec_schema():
+    schema = json.loads((HERE / "compose_spec.json").read_text())
+    jsonschema.validate(_compose(), schema)  # raises with the offending path
+
+
+def test_schema_check_can_fail():
+    schema = json.loads((HERE / "compose_spec.json").read_text())
+    bad = _compose()
+    bad["services"]["app"]["ports"] = {"not": "a list"}
+    try:
+        jsonschema.validate(bad, schema)
+    except jsonschema.ValidationError:
+        return
+    raise AssertionError("an invalid compose file passed validation")
+
+
+def test_compose_has_app_volume_ports_and_postgres_profile():
+    c = _compose()
+    app = c["services"]["app"]
+    assert any(str(v).startswith("prefnav-data:") for v in app["volumes"]) and "prefnav-data" in c["volumes"]
+    assert {p.split(":")[-1] for p in app["ports"]} == {"8000", "8080"}
+    assert c["services"]["postgres"]["profiles"] == ["postgres"]
+    env_example = (ROOT / ".env.example").read_text()
+    for key in ("PREFNAV_DATABASE_URL", "PREFNAV_ADMIN_TOKEN", "PREFNAV_PUBLIC_URL"):
+        assert key in env_example and key in json.dumps(app["environment"])
+
+
+def _readme_main_command() -> str:
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"<!-- main-job -->\s*```(?:bash|sh)?\n(.+?)\n```", text, re.S)
+    assert block, "README must mark its main-job command with <!-- main-job -->"
+    return block.group(1).strip()
+
+
+def test_container_installs_and_starts_like_the_readme():
+    docker = (ROOT / "Dockerfile").read_text()
+    assert "FROM python:3.11-slim" in docker
+    assert re.search(r"^USER (?!root)\w+", docker, re.M), "the container must not run as root"
+    assert "HEALTHCHECK" in docker and "/api/health" in docker
+    assert "scripts/setup.sh" in docker
+    cmd = json.loads(re.search(r"^CMD (\[.+\])$", docker, re.M).group(1))
+    main = _readme_main_command()
+    assert "scripts/setup.sh" in main
+    serve = main.split("&&")[-1].strip()
+    assert shlex.split(serve) == cmd, (serve, cmd)

@@ -1,0 +1,36 @@
+"""A tiny training run end to end: metrics, checkpoints, resume, and the fixed-w variant."""
+from __future__ import annotations
+
+import csv
+
+import torch
+
+from policies.config import NetConfig, TrainConfig
+from policies.policy import load_policy
+from policies.train import train
+
+TINY = dict(n_envs=2, n_agents=3, episode_steps=12, n_mazes=1, n_rooms=1, warmup_steps=8, burn_in=2, train_len=4,
+            batch_sequences=4, replay_steps=200, updates_per_step=1.0, checkpoint_minutes=100.0,
+            net=NetConfig(obs_hidden=8, w_hidden=8, action_hidden=8, merge_hidden=8, gru_hidden=8, head_hidden=8))
+
+
+def test_tiny_training_run_writes_metrics_checkpoints_and_resumes(tmp_path):
+    out = tmp_path / "run"
+    path = train(TrainConfig(**TINY), out, minutes=0.12, progress=False)
+    pol = load_policy(path)
+    assert pol.meta["updates"] > 0 and pol.meta["name"] == "adaptable"
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert len(rows) >= 2 and all(r["episode_return"] for r in rows)
+    assert (out / "learning_curve.png").stat().st_size > 1000
+    first = torch.load(out / "train_state.pt", weights_only=False)["counters"]
+
+    train(TrainConfig(**TINY), out, minutes=0.08, resume=True, progress=False)
+    second = torch.load(out / "train_state.pt", weights_only=False)["counters"]
+    assert second["updates"] > first["updates"] and second["env_steps"] > first["env_steps"]
+    assert second["wall_s"] > first["wall_s"]
+    assert len(list(csv.DictReader((out / "metrics.csv").open()))) > len(rows)  # appended, not replaced
+
+
+def test_fixed_parameter_training_uses_the_same_code(tmp_path):
+    path = train(TrainConfig(fixed_params="mid_mid", **TINY), tmp_path / "fixed", minutes=0.05, progress=False)
+    assert load_policy(path).meta["name"] == "fixed-mid_mid"

@@ -1,0 +1,134 @@
+"""Collisions: no robot ever ends a step inside a wall, an obstacle or another robot."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from simtest_helpers import ROOM, action_for, make_env, place
+
+from sim import params as P
+from sim.env import DT, ROBOT_HALF, NavEnv
+from sim.geometry import point_segment_distance, square_corners, squares_overlap
+
+W = P.BASELINES["mid_mid"]
+
+
+def _cross(ax, ay, bx, by):
+    return ax * by - ay * bx
+
+
+def squares_touch_segments(pos, theta, segs, half=ROBOT_HALF - 1e-6) -> np.ndarray:
+    """Independent exact test, ``(A,)``: a segment end inside the square or a square edge
+    properly crossing a segment (from the corners, by orientation signs). Only squares with a
+    segment within their circumradius can touch one; the others are skipped."""
+    out = np.zeros(len(pos), bool)
+    near = np.flatnonzero(point_segment_distance(pos, segs).min(axis=1) <= half * math.sqrt(2) + 1e-9)
+    if len(near):
+        out[near] = _touch(pos[near], theta[near], segs, half)
+    return out
+
+
+def _touch(pos, theta, segs, half) -> np.ndarray:
+    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    out = np.zeros(len(pos), bool)
+    for end in (segs[:, :2], segs[:, 2:]):
+        dx, dy = end[None, :, 0] - pos[:, 0:1], end[None, :, 1] - pos[:, 1:2]
+        inside = (np.abs(dx * c + dy * s) <= half) & (np.abs(-dx * s + dy * c) <= half)
+        out |= inside.any(axis=1)
+    corners = square_corners(pos, theta, half)  # (A, 4, 2)
+    p, q = corners[:, :, None, :], np.roll(corners, -1, axis=1)[:, :, None, :]  # edges (A, 4, 1, 2)
+    a, b = segs[None, None, :, :2], segs[None, None, :, 2:]
+    d1 = _cross(*(q - p).transpose(3, 0, 1, 2), *(a - p).transpose(3, 0, 1, 2))
+    d2 = _cross(*(q - p).transpose(3, 0, 1, 2), *(b - p).transpose(3, 0, 1, 2))
+    d3 = _cross(*(b - a).transpose(3, 0, 1, 2), *(p - a).transpose(3, 0, 1, 2))
+    d4 = _cross(*(b - a).transpose(3, 0, 1, 2), *(q - a).transpose(3, 0, 1, 2))
+    out |= ((d1 * d2 < 0) & (d3 * d4 < 0)).any(axis=(1, 2))
+    return out
+
+
+def robots_overlap(env: NavEnv) -> int:
+    d = env.pos[:, None, :, :] - env.pos[:, :, None, :]
+    dth = env.theta[:, None, :] - env.theta[:, :, None]
+    th1 = np.broadcast_to(env.theta[:, :, None], dth.shape)
+    ov = squares_overlap(d, dth, th1, ROBOT_HALF - 1e-6)
+    ov[:, np.arange(env.N), np.arange(env.N)] = False
+    return int(ov.sum())
+
+
+def test_the_independent_check_itself():
+    segs = np.array([[1.0, -1.0, 1.0, 1.0]])  # the line x = 1
+    pos = np.array([[0.74, 0.0], [0.76, 0.0], [0.7, 0.0], [0.0, 0.0]])
+    th = np.array([0.0, 0.0, math.pi / 4, 0.0])  # 0.7 + 0.354 > 1 for the diagonal one
+    np.testing.assert_array_equal(squares_touch_segments(pos, th, segs), [False, True, True, False])
+
+
+@pytest.mark.parametrize("world_name, steps", [("cafe_world", 2500), ("maze_world", 1000)])
+def test_no_robot_inside_anything_after_random_steps(world_name, steps, request):
+    # Cafe: 4 environments x 2,500 steps of 10 agents = 10,000 environment steps (100,000
+    # agent-steps); the maze (wall stubs seen end-on) 4,000. Half of the steps with forward-biased
+    # actions, so robots keep pushing into things; each episode is 400 steps (auto-reset).
+    world = request.getfixturevalue(world_name)
+    E, N = 4, 10
+    env = NavEnv(world, n_envs=E, n_agents=N, max_steps=400, seed=3)
+    env.reset()
+    segs = world.layouts[0].segments
+    rng = np.random.default_rng(0)
+    collisions = stops = 0
+    for t in range(steps):
+        a = rng.uniform(-1.0, 1.0, (E, N, 2))
+        if (t // 100) % 2:
+            a[..., 0] = np.abs(a[..., 0])
+        out = env.step(a)
+        collisions += int(out.collision.sum())
+        stops += int(out.stop.sum())
+        flat = squares_touch_segments(env.pos.reshape(-1, 2), env.theta.ravel(), segs)
+        assert not flat.any(), f"step {t}: robot {np.flatnonzero(flat)} inside a wall or obstacle"
+        assert robots_overlap(env) == 0, f"step {t}: robots overlap"
+    assert collisions > 0 and stops > 0  # the test did push robots into things
+
+
+def test_spawns_never_touch_anything(cafe_world):
+    env = NavEnv(cafe_world, n_envs=64, n_agents=10, seed=5)
+    segs = cafe_world.layouts[0].segments
+    for _ in range(3):
+        env.reset()
+        assert not squares_touch_segments(env.pos.reshape(-1, 2), env.theta.ravel(), segs).any()
+        assert robots_overlap(env) == 0
+
+
+def test_turning_a_corner_into_a_wall_is_a_collision(room_world):
+    # 0.26 m from the wall x = ROOM, square to it, turning at w_maxW: one step turns
+    # 0.75 * 0.15 = 0.1125 rad and swings a corner to 0.354 cos(pi/4 - 0.1125) = 0.276 m, into
+    # the wall. The robot keeps its pose and is flagged.
+    env = make_env(room_world, w=W)
+    p0 = np.array([ROOM - 0.26, ROOM / 2])
+    turn = action_for(0.0, W[P.MAX_W], W).reshape(1, 1, 2)
+    place(env, [p0], [0.0], om=W[P.MAX_W])
+    out = env.step(turn)
+    assert out.collision[0, 0]  # (the stop rule fires too: the turning sweep meets the wall)
+    np.testing.assert_array_equal(env.pos[0, 0], p0)
+    assert env.theta[0, 0] == 0.0 and env.v[0, 0] == 0.0
+    assert out.parts["stop"][0, 0] == W[P.STOP]
+    # 0.3 m from the wall the same turn is free.
+    place(env, [(ROOM - 0.3, ROOM / 2)], [0.0], om=W[P.MAX_W])
+    out = env.step(turn)
+    assert not out.collision[0, 0] and env.theta[0, 0] == pytest.approx(W[P.MAX_W] * DT)
+
+
+def test_turning_into_another_robot_is_a_collision_for_both(room_world):
+    # Side by side, 0.52 m apart: turning 0.1125 rad lifts a corner of the lower robot to
+    # 0.25 (cos + sin)(0.1125) = 0.2765 m, past the upper robot's face at 0.27 m. Both are
+    # reverted and flagged: contact is contact. At 0.56 m apart the turn is free.
+    env = make_env(room_world, n_agents=2, w=W)
+    a = np.stack([action_for(0.0, W[P.MAX_W], W), action_for(0.0, 0.0, W)])[None]
+    p0 = np.array([[3.0, 4.0], [3.0, 4.52]])
+    place(env, p0, [0.0, 0.0], om=np.array([W[P.MAX_W], 0.0]))
+    out = env.step(a)
+    np.testing.assert_array_equal(out.collision[0], [True, True])
+    np.testing.assert_array_equal(env.pos[0], p0)
+    assert env.theta[0, 0] == 0.0
+    assert robots_overlap(env) == 0
+    place(env, [[3.0, 4.0], [3.0, 4.56]], [0.0, 0.0], om=np.array([W[P.MAX_W], 0.0]))
+    out = env.step(a)
+    assert not out.collision.any() and env.theta[0, 0] == pytest.approx(W[P.MAX_W] * DT)
