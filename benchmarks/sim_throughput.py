@@ -5,7 +5,10 @@ dynamics, collision resolution, waypoints, rewards, the 18-bin scan with other a
 and the observation (and the auto-reset at the truncation step, T = 500).
 
 For each layout (``cafe``, ``maze`` seed 0) and E in {1, 16, 64} environments of N = 10 agents:
-a warm-up, then ``--repeats`` timed runs of a fixed number of steps; the median is reported.
+a warm-up, then ``--repeats`` timed runs of a fixed number of steps; the median is reported
+(``agent_steps_per_s`` by wall clock; ``cpu_agent_steps_per_s`` per second of this process's
+CPU time, the steadier figure when others share the machine; the 1-minute load average says
+how shared it was).
 Prints one JSON object per configuration per line and writes the same lines to
 ``benchmarks/results/sim_throughput.jsonl``.
 
@@ -40,12 +43,13 @@ def measure(world: World, layout: str, seed: int, n_envs: int, n_agents: int, re
     actions = rng.uniform(-1.0, 1.0, (steps, n_envs, n_agents, 2))
     for a in actions[: min(steps, 20)]:  # warm-up: caches, first allocations
         env.step(a)
-    rates = []
+    rates, cpu_rates = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for a in actions:
             env.step(a)
         rates.append(steps * n_envs * n_agents / (time.perf_counter() - t0))
+        cpu_rates.append(steps * n_envs * n_agents / max(time.process_time() - c0, 1e-9))
     return {
         "benchmark": "sim_throughput",
         "layout": layout,
@@ -57,6 +61,9 @@ def measure(world: World, layout: str, seed: int, n_envs: int, n_agents: int, re
         "agent_steps_per_s": round(statistics.median(rates)),
         "min_agent_steps_per_s": round(min(rates)),
         "max_agent_steps_per_s": round(max(rates)),
+        # Per second of this process's CPU time: steadier than wall time on a shared machine.
+        "cpu_agent_steps_per_s": round(statistics.median(cpu_rates)),
+        "load_avg_1min": round(os.getloadavg()[0], 2),
         "cpus": os.cpu_count(),
         "python": platform.python_version(),
         "numpy": np.__version__,

@@ -5,6 +5,11 @@ Three layers, BoTorch style: the model gives the posterior of f at W
 (UCB, :mod:`preference.acquisition`), the selector builds the queries
 (:mod:`preference.selection`); :class:`PreferenceOptimizer` runs Algorithm 2 with them.
 Every w in and out is a numpy array of the 7 values in physical units (SPEC §1 order).
+
+Judges of trajectory pairs (the SPEC §8 metric oracle, synthetic participants) are in
+:mod:`preference.oracle`; the oracle experiment of Fig. 5 and its comparisons (random search,
+BoTorch's PairwiseGP) in :mod:`preference.experiment`, :mod:`preference.search` and
+:mod:`preference.report` (``prefnav oracle``).
 """
 from . import errors
 from .errors import (
@@ -17,11 +22,15 @@ from .errors import (
 )
 from .model import UtilityNet
 from .optimizer import PreferenceConfig, PreferenceOptimizer
+from .oracle import MetricOracle, PairRenderer, SyntheticParticipant
 
 __all__ = [
     "PreferenceOptimizer",
     "PreferenceConfig",
     "UtilityNet",
+    "MetricOracle",
+    "SyntheticParticipant",
+    "PairRenderer",
     "errors",
     "PreferenceError",
     "InvalidParameterError",

@@ -127,8 +127,11 @@ def baselines_name(env: str, trial: int) -> str:
     return f"baselines__{env}__t{int(trial)}.json"
 
 
-def _write_json(path: Path, data) -> None:
-    tmp = path.with_name(path.name + ".tmp")
+def write_json(path: Path, data) -> None:
+    """Write ``data`` as JSON atomically (a per-process temporary file, then a rename), so
+    several processes may share one output directory and a stopped run leaves no torn file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(data, indent=1))
     os.replace(tmp, path)
 
@@ -218,7 +221,7 @@ def check_run(out_dir, config: ExperimentConfig, controller_id: dict) -> None:
                 f"{out} holds results of another run (config {theirs.get('config')}, controller "
                 f"{theirs.get('controller')}); use another output directory or delete it")
     else:
-        _write_json(run_file, mine)
+        write_json(run_file, mine)
 
 
 def pending(out_dir, metrics, envs, trials: int, methods) -> list[tuple[str, int, str, str]]:
@@ -276,7 +279,7 @@ def run_experiment(out_dir, *, metrics=METRICS, envs=ENVIRONMENTS, trials: int =
             if not base_file.is_file():
                 t0 = time.perf_counter()
                 base = run_baselines(evaluator)
-                _write_json(base_file, {"format": CELL_FORMAT, "version": VERSION, "env": env,
+                write_json(base_file, {"format": CELL_FORMAT, "version": VERSION, "env": env,
                                         "trial": trial, "eval_seeds": evaluator.seeds,
                                         "baselines": base, "eval_s": time.perf_counter() - t0})
                 written.append(base_file.name)
@@ -293,6 +296,6 @@ def run_experiment(out_dir, *, metrics=METRICS, envs=ENVIRONMENTS, trials: int =
                                  env=env)
                 cell["wall_s"] = time.perf_counter() - t0
                 name = cell_name(metric, env, trial, method)
-                _write_json(cells / name, cell)
+                write_json(cells / name, cell)
                 written.append(name)
     return written

@@ -7,11 +7,12 @@ Means and standard deviations are over trials (sd with ``ddof=1``; 0 for a singl
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
-from .experiment import CELL_FORMAT, ENVIRONMENTS, RUN_FORMAT, VERSION
+from .experiment import CELL_FORMAT, ENVIRONMENTS, RUN_FORMAT, VERSION, write_json
 from .oracle import METRICS
 from .search import METHODS
 
@@ -208,8 +209,8 @@ def figure(results: dict, path) -> None:
             if "best_baseline" in x:
                 bb = x["best_baseline"]
                 ax.axhline(bb["mean"], color="k", ls=":", lw=1.2, label="best Table II baseline")
-                ax.annotate(bb["name"], (1.0, bb["mean"]), xycoords=("axes fraction", "data"),
-                            ha="right", va="bottom", fontsize=7)
+                ax.annotate(bb["name"], (0.02, bb["mean"]), xycoords=("axes fraction", "data"),
+                            ha="left", va="bottom", fontsize=7)
             if i == len(metrics) - 1:
                 ax.set_xlabel("queries")
             if j == 0:
@@ -232,8 +233,12 @@ def write_report(out_dir) -> dict:
     """Write ``results.json``, ``table.md`` and ``figure.png`` into ``out_dir``; return the results."""
     out = Path(out_dir)
     results = summarize(*load_cells(out))
-    (out / "results.json").write_text(json.dumps(results, indent=1))
-    (out / "table.md").write_text(table_markdown(results))
+    write_json(out / "results.json", results)
+    table = out / f".table.md.{os.getpid()}.tmp"
+    table.write_text(table_markdown(results))
+    os.replace(table, out / "table.md")
     if results["summary"]:
-        figure(results, out / "figure.png")
+        png = out / f".figure.{os.getpid()}.tmp.png"
+        figure(results, png)
+        os.replace(png, out / "figure.png")
     return results

@@ -63,6 +63,8 @@ POLL_S = 3.0  #: how often a waiting participant's state is checked
 CONFIRM_S = 1.2  #: how long the vote confirmation shows before the next pair
 TRAIL_STEPS = 12  #: trail length in steps (1.8 s)
 GAP = 3.0  #: metres between the two cafes
+CAMERA_POSITION = (15.5, -8.0, 15.0)  #: above the entrance side, both cafes in view
+CAMERA_LOOK_AT = (15.5, 4.4, 0.0)
 SPEEDS = {"1×": 1.0, "2×": 2.0, "4×": 4.0}
 SIDE_COLOR = {"A": (37, 99, 235), "B": (234, 88, 12)}
 SIDE_HEX = {"A": "#2563eb", "B": "#ea580c"}
@@ -352,8 +354,8 @@ class StudyViewer:
         self.server.gui.main_panel.dock_right()  # the panel beside the scene, never over cafe B
         self.server.gui.main_panel.set_width(400)
         self.server.scene.set_up_direction("+z")
-        self.server.initial_camera.position = (15.5, -10.0, 17.0)
-        self.server.initial_camera.look_at = (15.5, 4.0, 0.0)
+        self.server.initial_camera.position = CAMERA_POSITION
+        self.server.initial_camera.look_at = CAMERA_LOOK_AT
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self._thread = threading.Thread(target=self._loop, name="prefnav-viewer", daemon=True)
@@ -375,8 +377,8 @@ class StudyViewer:
         sess = ClientSession(client=client, route=route)
         with sess.lock:
             client.scene.set_up_direction("+z")
-            client.camera.position = (15.5, -10.0, 17.0)
-            client.camera.look_at = (15.5, 4.0, 0.0)
+            client.camera.position = CAMERA_POSITION
+            client.camera.look_at = CAMERA_LOOK_AT
             self._build_gui(sess)
             if route.kind == "participant":
                 pid = self._participant_id(route.token)
@@ -514,15 +516,13 @@ class StudyViewer:
                 self._show_invalid(sess, str(exc))
                 return
         ids = ", ".join(f"{n} = #{sd.trajectory_id}" for n, sd in sides.items())
-        pair = PairData(query_id=None, sides=sides, title="Replay", subtitle=f"Trajectories {ids}",
-                        watch_to_vote=False)
-        sess.mode = "replay"
-        self._show_pair(sess, pair, PairProgress())
         wtxt = "\n".join(f"- **{n}**: " + ", ".join(f"{nm.removeprefix('w_')} {x:.2f}{(' ' + u) if u else ''}"
                                                     for nm, x, u in zip(P.NAMES, sd.w, P.UNITS))
                          for n, sd in sides.items())
-        sess.gui["message"].content = wtxt
-        sess.gui["message"].visible = True
+        pair = PairData(query_id=None, sides=sides, title="Replay", subtitle=f"Trajectories {ids}\n\n{wtxt}",
+                        watch_to_vote=False)
+        sess.mode = "replay"
+        self._show_pair(sess, pair, PairProgress())
 
     def _clear_pair(self, sess: ClientSession) -> None:
         for h in sess.scene.pop("dynamic", []):

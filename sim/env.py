@@ -58,6 +58,7 @@ SPAWN_CLEARANCE = ROBOT_HALF * math.sqrt(2) + SPAWN_JITTER * math.sqrt(2) + 0.01
 SCAN_EXACT_SPREAD = 0.3  #: table cells disagreeing by more (m) -> the exact bin instead (see _scan)
 BIN_CENTERS = np.deg2rad(-180.0 + 20.0 * (np.arange(N_BINS) + 0.5))
 _BIN_COS, _BIN_SIN = np.cos(BIN_CENTERS), np.sin(BIN_CENTERS)
+_BIN_START = (20 * np.arange(N_BINS) + 180) % 360  #: first ray of each bin relative to the heading (deg)
 
 #: t_social sweep times: 0.1 s steps up to the stop threshold, 0.2 s beyond (s)
 SOCIAL_TAUS = np.concatenate([np.arange(1, 11) * 0.1, 1.0 + np.arange(1, 16) * 0.2])
@@ -452,14 +453,20 @@ class NavEnv:
         j0 = np.clip(np.floor(f[..., 1]).astype(np.int64), 0, ny - 2)
         tx = np.clip(f[..., 0] - i0, 0.0, 1.0)[..., None]
         ty = np.clip(f[..., 1] - j0, 0.0, 1.0)[..., None]
-        k = np.rint(np.rad2deg(th)[..., None] - 180.0 + 20.0 * np.arange(N_BINS)).astype(np.int64) % N_ANGLES
-        base = (w.cell_offset[lid[..., 0]] + i0 * ny + j0)[..., None]  # (e, N, 1)
-        nyb = ny[..., None]
-        s00 = w.scan[base, k].astype(np.float64)
-        s10 = w.scan[base + nyb, k]
-        s01 = w.scan[base + 1, k]
-        s11 = w.scan[base + nyb + 1, k]
-        scan = (s00 * (1 - tx) * (1 - ty) + s10 * tx * (1 - ty) + s01 * (1 - tx) * ty + s11 * tx * ty)
+        # First 1-degree ray of each bin: heading - 180 deg + 20 deg per bin, rounded, mod 360.
+        k = (np.floor(np.rad2deg(th) + 0.5).astype(np.int64) % N_ANGLES)[..., None] + _BIN_START
+        k -= N_ANGLES * (k >= N_ANGLES)
+        # Flat indices into the (cells, 360) table: one take per corner is much cheaper than
+        # two-dimensional fancy indexing.
+        base = (w.cell_offset[lid[..., 0]] + i0 * ny + j0)[..., None] * N_ANGLES + k  # (e, N, B)
+        step_x = ny[..., None] * N_ANGLES
+        flat = w.scan.reshape(-1)
+        s00 = flat.take(base).astype(np.float64)
+        s10 = flat.take(base + step_x).astype(np.float64)
+        s01 = flat.take(base + N_ANGLES).astype(np.float64)
+        s11 = flat.take(base + step_x + N_ANGLES).astype(np.float64)
+        lo_y = s00 + (s10 - s00) * tx
+        scan = lo_y + (s01 + (s11 - s01) * tx - lo_y) * ty
         # Where the four cells disagree, an obstacle edge crosses the bin's border between them
         # and the blend is meaningless (a wall corner 0.3 m ahead can read 2 m): those few bins
         # get the exact minimum over the wedge instead.

@@ -3,7 +3,8 @@
 "use strict";
 (function () {
   const NS = "http://www.w3.org/2000/svg";
-  const W = 260, H = 170, M = {l: 42, r: 10, t: 8, b: 30};
+  const H = 170, M = {l: 42, r: 10, t: 8, b: 30};
+  let W = 260;  // set per chart (wide charts keep their fonts small)
 
   function el(name, attrs, text) {
     const e = document.createElementNS(NS, name);
@@ -53,7 +54,8 @@
   }
 
   /** points: [{x, y, err, hi, title}] */
-  function scatter({points, xlabel, ylabel, xdomain}) {
+  function scatter({points, xlabel, ylabel, xdomain, width}) {
+    W = width || 260;
     const xs = points.map((p) => p.x), ys = points.flatMap((p) => [p.y - (p.err || 0), p.y + (p.err || 0)]);
     const [xl, xh] = xdomain || range(xs);
     const [yl, yh] = range(ys);
@@ -72,7 +74,8 @@
     return svg;
   }
 
-  function line({xs, ys, xlabel, ylabel}) {
+  function line({xs, ys, xlabel, ylabel, width}) {
+    W = width || 260;
     const xr = ticks(Math.min(...xs) - 0.5, Math.max(...xs) + 0.5, Math.min(6, xs.length + 1));
     const [yl, yh] = range(ys, 0.15);
     const yr = ticks(yl, yh, 4);
@@ -88,7 +91,8 @@
     return svg;
   }
 
-  function proportion({k, n, lo, hi}) {
+  function proportion({k, n, lo, hi, width}) {
+    W = width || 260;
     const svg = el("svg", {viewBox: `0 0 ${W} 110`, role: "img"});
     const X = (v) => 20 + v * (W - 40);
     svg.appendChild(el("line", {x1: X(0), x2: X(1), y1: 60, y2: 60, stroke: "#9aa5b1"}));

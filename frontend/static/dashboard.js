@@ -1,0 +1,337 @@
+/* Experimenter dashboard: plain JS over the REST API. The admin token is asked once and kept in
+ * localStorage; participant links (shown by the API only at creation) are kept there too. */
+"use strict";
+(function () {
+  const $ = (id) => document.getElementById(id);
+  const TOKEN_KEY = "prefnav.adminToken";
+  const LINKS_KEY = (id) => `prefnav.links.${id}`;
+  const PARAMS = {  // SPEC §1 Table I bounds and units
+    w_stop: [-1, 0, ""], w_socialLimit: [0, 4, "s"], w_social: [-1, 0, ""], w_maxV: [0.33, 1.2, "m/s"],
+    w_accV: [0.5, 2, "m/s²"], w_maxW: [0.33, 1.2, "rad/s"], w_accW: [0.25 * Math.PI, Math.PI, "rad/s²"],
+  };
+  const STATE_TEXT = {draft: "draft", collecting: "collecting votes", training: "training", ready: "ready",
+    validating: "validating", done: "done"};
+  const S = {token: null, studies: [], selected: null, summaryKey: null, queriesKey: null, qIter: null, timer: null};
+
+  // ------------------------------------------------------------------ API
+
+  async function api(path, opts) {
+    opts = opts || {};
+    const headers = Object.assign({"Authorization": "Bearer " + S.token}, opts.body ? {"Content-Type": "application/json"} : {});
+    const r = await fetch(path, Object.assign({}, opts, {headers}));
+    if (r.status === 401 || r.status === 403) { logout("That token was not accepted."); throw new Error("unauthorised"); }
+    const isJson = (r.headers.get("content-type") || "").includes("json");
+    const body = isJson ? await r.json() : await r.text();
+    if (!r.ok) {
+      let msg = body && body.detail !== undefined ? body.detail : String(body);
+      if (Array.isArray(msg)) msg = msg.map((d) => `${(d.loc || []).slice(1).join(".")}: ${d.msg}`).join("; ");
+      const e = new Error(msg); e.status = r.status; throw e;
+    }
+    return body;
+  }
+
+  // ------------------------------------------------------------------ login
+
+  function logout(message) {
+    try { localStorage.removeItem(TOKEN_KEY); } catch (e) { /* ignore */ }
+    S.token = null;
+    clearInterval(S.timer);
+    $("app").hidden = true; $("logout").hidden = true; $("login").hidden = false;
+    $("login-error").textContent = message || "";
+  }
+
+  async function login(token) {
+    S.token = token;
+    try {
+      await api("/api/studies");
+    } catch (e) {
+      if (e.message !== "unauthorised") $("login-error").textContent = "Cannot reach the server: " + e.message;
+      return;
+    }
+    try { localStorage.setItem(TOKEN_KEY, token); } catch (e) { /* private mode */ }
+    $("login").hidden = true; $("app").hidden = false; $("logout").hidden = false;
+    const want = Number(new URLSearchParams(location.search).get("study")) || null;
+    await refresh();
+    if (want) select(want); else if (S.studies.length && !S.selected) select(S.studies[S.studies.length - 1].id);
+    clearInterval(S.timer);
+    S.timer = setInterval(() => refresh().catch(() => {}), 2000);
+  }
+
+  $("login-form").addEventListener("submit", (ev) => { ev.preventDefault(); login($("token").value.trim()); });
+  $("logout").addEventListener("click", () => logout(""));
+
+  // ------------------------------------------------------------------ studies
+
+  async function refresh() {
+    S.studies = await api("/api/studies");
+    renderList();
+    const st = S.studies.find((s) => s.id === S.selected);
+    if (st) await renderStudy(st);
+  }
+
+  function renderList() {
+    const ul = $("studies");
+    ul.innerHTML = "";
+    $("no-studies").hidden = S.studies.length > 0;
+    for (const st of S.studies.slice().reverse()) {
+      const li = document.createElement("li");
+      li.className = st.id === S.selected ? "sel" : "";
+      li.innerHTML = `<span><b>#${st.id}</b> ${esc(st.name)}</span>`;
+      li.appendChild(badge(st));
+      li.addEventListener("click", () => select(st.id));
+      ul.appendChild(li);
+    }
+  }
+
+  function badge(st) {
+    const b = document.createElement("span");
+    const failed = st.job && st.job.status === "failed";
+    b.className = "badge " + (failed ? "failed" : st.state);
+    b.textContent = failed ? "job failed" : STATE_TEXT[st.state] || st.state;
+    return b;
+  }
+
+  function select(id) {
+    S.selected = id; S.summaryKey = null; S.queriesKey = null; S.qIter = null;
+    history.replaceState(null, "", "?study=" + id);
+    $("empty").hidden = true; $("study").hidden = false;
+    renderList();
+    const st = S.studies.find((s) => s.id === id);
+    if (st) renderStudy(st);
+  }
+
+  function jobText(job, st) {
+    if (!job) return "No background job yet.";
+    const what = {prepare: `rendering the pairs of iteration ${job.iteration}`,
+      train: `training the utility net on iteration ${job.iteration}'s votes and rendering the next pairs`,
+      validation: "rendering the validation pairs"}[job.kind] || `${job.kind} ${job.iteration}`;
+    if (job.status === "failed") return `⚠ Failed: ${what}, after ${job.attempts} attempts. Reason: ${job.error || "unknown"}`;
+    if (job.status === "running") return `⏳ Running: ${what}` + (job.progress ? ` (${Math.round(job.progress * 100)}%)` : "") +
+      (job.attempts > 1 ? `, attempt ${job.attempts}` : "") + (job.error ? `; last error: ${job.error}` : "");
+    if (job.status === "pending") return `⏳ Queued: ${what}` + (job.error ? `; retrying after: ${job.error}` : "");
+    return `✓ Done: ${what}.`;
+  }
+
+  async function renderStudy(st) {
+    $("s-name").textContent = `#${st.id} ${st.name}`;
+    const b = $("s-state"); const nb = badge(st); b.className = nb.className; b.textContent = nb.textContent;
+    $("s-round").textContent = st.state === "validating" || st.state === "done" ? `${st.iterations} iterations + validation`
+      : `iteration ${st.iteration} of ${st.iterations}` + (st.prepared > st.iteration ? ` · iteration ${st.prepared} rendered` : "");
+    $("s-created").textContent = "created " + new Date(st.created_at).toLocaleString();
+    $("s-job").textContent = jobText(st.job, st);
+    $("s-job").className = "small " + (st.job && st.job.status === "failed" ? "error" : "");
+    const cfg = st.settings;
+    $("s-settings").textContent = `· ${st.progress.length} participants, ${cfg.pairs_per_participant} pairs each, ` +
+      `${cfg.agents} robots, ${cfg.steps} steps, ${cfg.layout}` + (cfg.auto_advance ? ", auto-advance" : "");
+
+    const bi = $("btn-iteration"), bv = $("btn-validation");
+    bi.disabled = st.next_action !== "start_iteration";
+    bi.textContent = st.next_action === "wait_for_render" ? `Iteration ${st.iteration + 1} is rendering…`
+      : st.iteration >= st.iterations ? "All iterations done" : `Start iteration ${st.iteration + 1}`;
+    bv.disabled = st.next_action !== "start_validation";
+    bv.textContent = st.state === "validating" ? "Validation running" : st.state === "done" ? "Validation done" : "Start validation";
+
+    renderParticipants(st);
+    const key = [st.id, st.state, st.iteration, st.prepared, st.job && st.job.status].join("|");
+    if (key !== S.summaryKey) { S.summaryKey = key; renderSummary(st).catch(showError); }
+    const votes = st.progress.reduce((a, p) => a + p.voted, 0);
+    const qkey = key + "|" + votes + "|" + S.qIter;
+    if (qkey !== S.queriesKey) { S.queriesKey = qkey; renderQueries(st).catch(showError); }
+  }
+
+  function storedLinks(id) {
+    try { return JSON.parse(localStorage.getItem(LINKS_KEY(id)) || "null"); } catch (e) { return null; }
+  }
+
+  function renderParticipants(st) {
+    const links = storedLinks(st.id);
+    const byName = Object.fromEntries((links ? links.participants : []).map((p) => [p.name, p]));
+    const tb = $("participants");
+    tb.innerHTML = "";
+    const total = st.progress.reduce((a, p) => a + p.assigned, 0), voted = st.progress.reduce((a, p) => a + p.voted, 0);
+    $("p-title").textContent = total ? `Participants · ${voted} of ${total} votes this round` : "Participants";
+    for (const p of st.progress) {
+      const tr = document.createElement("tr");
+      const frac = p.assigned ? p.voted / p.assigned : 0;
+      const link = byName[p.name];
+      tr.innerHTML = `<td>${esc(p.name)}</td>
+        <td><div class="row"><div class="bar ${p.assigned && p.voted === p.assigned ? "done" : ""}" style="flex:1">
+          <span style="width:${Math.round(frac * 100)}%"></span></div>
+          <span class="small muted" style="min-width:3.5rem">${p.assigned ? `${p.voted} / ${p.assigned}` : "—"}</span></div></td>
+        <td class="small"></td>`;
+      const td = tr.lastElementChild;
+      if (link) {
+        const a = document.createElement("a"); a.href = link.url; a.target = "_blank"; a.rel = "noopener";
+        a.textContent = link.url.replace(/(\/p\/.{6}).*/, "$1…"); a.title = "open as this participant";
+        const btn = document.createElement("button"); btn.className = "small"; btn.textContent = "Copy";
+        btn.addEventListener("click", () => copy(link.url, btn));
+        td.append(btn, " ", a);
+      } else {
+        td.innerHTML = '<span class="muted">shown only at creation (not in this browser)</span>';
+      }
+      tb.appendChild(tr);
+    }
+    $("copy-all").hidden = $("download-links").hidden = !links;
+  }
+
+  $("copy-all").addEventListener("click", (ev) => {
+    const links = storedLinks(S.selected);
+    if (links) copy(links.participants.map((p) => `${p.name}: ${p.url}`).join("\n"), ev.target);
+  });
+  $("download-links").addEventListener("click", () => {
+    const links = storedLinks(S.selected);
+    if (links) download(new Blob([JSON.stringify(links, null, 1)], {type: "application/json"}), `study-${S.selected}-links.json`);
+  });
+
+  async function copy(text, btn) {
+    try { await navigator.clipboard.writeText(text); }
+    catch (e) {  // http pages without clipboard permission
+      const ta = Object.assign(document.createElement("textarea"), {value: text});
+      document.body.appendChild(ta); ta.select(); document.execCommand("copy"); ta.remove();
+    }
+    const old = btn.textContent; btn.textContent = "Copied ✓"; setTimeout(() => { btn.textContent = old; }, 1200);
+  }
+
+  // ------------------------------------------------------------------ actions
+
+  async function action(path, btn) {
+    $("s-action-error").textContent = "";
+    btn.disabled = true;
+    try { await api(path, {method: "POST"}); } catch (e) { $("s-action-error").textContent = e.message; }
+    await refresh();
+  }
+  $("btn-iteration").addEventListener("click", (ev) => action(`/api/studies/${S.selected}/iterations`, ev.target));
+  $("btn-validation").addEventListener("click", (ev) => action(`/api/studies/${S.selected}/validation`, ev.target));
+
+  async function exportAs(fmt) {
+    const r = await fetch(`/api/studies/${S.selected}/export?format=${fmt}`, {headers: {"Authorization": "Bearer " + S.token}});
+    if (!r.ok) { $("s-action-error").textContent = `export failed (${r.status})`; return; }
+    download(await r.blob(), `study-${S.selected}.${fmt}`);
+  }
+  $("export-json").addEventListener("click", () => exportAs("json"));
+  $("export-csv").addEventListener("click", () => exportAs("csv"));
+
+  function download(blob, name) {
+    const a = Object.assign(document.createElement("a"), {href: URL.createObjectURL(blob), download: name});
+    document.body.appendChild(a); a.click(); setTimeout(() => { URL.revokeObjectURL(a.href); a.remove(); }, 500);
+  }
+
+  $("create-form").addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const f = ev.target, err = $("create-error");
+    err.textContent = "";
+    const body = {name: f.name.value.trim(), participants: f.participants.value.split(/[\n,]+/).map((s) => s.trim()).filter(Boolean)};
+    for (const k of ["iterations", "pairs_per_participant", "validation_per_participant", "steps", "agents", "seed"]) {
+      if (f[k].value !== "") body[k] = Number(f[k].value);
+    }
+    if (f.controller.value) body.controller = f.controller.value;
+    body.watch_to_vote = f.watch_to_vote.checked;
+    body.auto_advance = f.auto_advance.checked;
+    const opt = {};
+    for (const k of ["n_update", "n_sample", "n_forward", "n_top"]) if (f[k].value !== "") opt[k] = Number(f[k].value);
+    if (Object.keys(opt).length) body.optimizer = opt;
+    const btn = f.querySelector("button[type=submit]");
+    btn.disabled = true;
+    try {
+      const created = await api("/api/studies", {method: "POST", body: JSON.stringify(body)});
+      try { localStorage.setItem(LINKS_KEY(created.id), JSON.stringify({study: created.id, name: created.name,
+        participants: created.participants})); } catch (e) { /* ignore */ }
+      f.reset();
+      await refresh();
+      select(created.id);
+      $("links-notice").hidden = false;
+    } catch (e) {
+      err.textContent = e.message;
+    } finally { btn.disabled = false; }
+  });
+
+  // ------------------------------------------------------------------ results
+
+  function wText(name, v) {
+    const u = PARAMS[name] ? PARAMS[name][2] : "";
+    if (name === "w_accW") return `${(v / Math.PI).toFixed(2)}π rad/s² (${v.toFixed(2)})`;
+    return `${v.toFixed(2)}${u ? " " + u : ""}`;
+  }
+
+  async function renderSummary(st) {
+    const sm = await api(`/api/studies/${st.id}/summary`);
+    const has = sm.candidates && sm.candidates.length > 0;
+    $("results").hidden = !has; $("results-empty").hidden = has;
+    if (!has) return;
+    const names = sm.param_names;
+    const best = sm.w_best;
+    $("w-best").innerHTML = best ? names.map((n, i) => `<dt>${n}</dt><dd>${wText(n, best[i])}</dd>`).join("")
+      : "<dt>—</dt><dd>after the first iteration</dd>";
+    const ag = sm.model_agreement;
+    $("agreement").textContent = (ag ? `The model agrees with ${ag.agree} of ${ag.of} votes (${Math.round(ag.rate * 100)}%). ` : "") +
+      "Votes per participant: " + Object.entries(sm.votes_per_participant).map(([n, v]) => `${n} ${v}`).join(", ") + ".";
+
+    const C = window.prefnavCharts;
+    const hist = $("chart-history"); hist.innerHTML = "";
+    if (sm.history.length) hist.appendChild(C.line({xs: sm.history.map((h) => h.iteration), ys: sm.history.map((h) => h.mu ?? 0),
+      xlabel: "iteration", ylabel: "μ(w_best)", width: 560}));
+    else hist.innerHTML = '<p class="muted small">after the first iteration</p>';
+    const val = $("chart-validation"); val.innerHTML = "";
+    const v = sm.validation;
+    val.appendChild(C.proportion(v && v.n ? {k: v.k, n: v.n, lo: v.ci95[0], hi: v.ci95[1]} : {k: 0, n: 0}));
+    if (v) val.appendChild(Object.assign(document.createElement("p"), {className: "small muted",
+      textContent: `${v.n} of ${v.total} validation judgements in`}));
+
+    const grid = $("charts-params"); grid.innerHTML = "";
+    const isBest = (w) => best && w.every((x, i) => Math.abs(x - best[i]) < 1e-9);
+    names.forEach((n, i) => {
+      const div = document.createElement("div"); div.className = "chart";
+      div.innerHTML = `<div class="ct">${n}${PARAMS[n] && PARAMS[n][2] ? ` (${PARAMS[n][2]})` : ""}</div>`;
+      div.appendChild(C.scatter({
+        points: sm.candidates.map((c) => ({x: c.w[i], y: c.mu, err: c.sigma, hi: isBest(c.w),
+          title: `${n} = ${c.w[i].toFixed(2)}: μ ${c.mu.toFixed(3)} ± ${c.sigma.toFixed(3)}`})),
+        xlabel: n, ylabel: "μ", xdomain: PARAMS[n] ? PARAMS[n].slice(0, 2) : null}));
+      grid.appendChild(div);
+    });
+
+    $("cand-count").textContent = `(${sm.candidates.length}, highest μ first)`;
+    $("cand-head").innerHTML = "<tr><th class=num>#</th>" + names.map((n) => `<th class=num>${n.replace("w_", "")}</th>`).join("") +
+      "<th class=num>μ ± σ</th><th class=num>queried</th></tr>";
+    $("cand-body").innerHTML = sm.candidates.map((c, j) => `<tr${isBest(c.w) ? ' style="background:#fef2f2"' : ""}><td class=num>${j + 1}</td>` +
+      c.w.map((x) => `<td class=num>${x.toFixed(2)}</td>`).join("") +
+      `<td class=num>${c.mu.toFixed(3)} ± ${c.sigma.toFixed(3)}</td><td class=num>${c.times_queried}</td></tr>`).join("");
+  }
+
+  // ------------------------------------------------------------------ pairs and replays
+
+  async function renderQueries(st) {
+    const sel = $("q-iter");
+    const last = Math.max(st.iteration, st.prepared);
+    const opts = [];
+    for (let k = 1; k <= Math.min(last, st.iterations); k++) opts.push([k, `iteration ${k}`]);
+    if (st.state === "validating" || st.state === "done") opts.push([st.iterations + 1, "validation"]);
+    if (!opts.length) { sel.innerHTML = ""; $("queries").innerHTML = ""; $("q-empty").textContent = "No pairs rendered yet."; return; }
+    if (S.qIter === null || !opts.some(([k]) => k === S.qIter)) {
+      S.qIter = st.state === "validating" || st.state === "done" ? st.iterations + 1 : Math.max(1, Math.min(st.iteration || 1, last));
+    }
+    sel.innerHTML = opts.map(([k, t]) => `<option value="${k}" ${k === S.qIter ? "selected" : ""}>${t}</option>`).join("");
+    let data;
+    try { data = await api(`/api/studies/${st.id}/iterations/${S.qIter}`); }
+    catch (e) { $("queries").innerHTML = ""; $("q-empty").textContent = e.status === 404 ? "Not rendered yet." : e.message; return; }
+    $("q-empty").textContent = `${data.queries.filter((q) => q.choice).length} of ${data.queries.length} pairs answered. ` +
+      "Replays open the 3D viewer with both w.";
+    $("queries").innerHTML = data.queries.map((q) => `<tr><td class=num>${q.index + 1}</td><td>${esc(q.participant)}</td>
+      <td>${q.choice ? `<b class="${q.choice.toLowerCase()}">${q.choice}</b>` : '<span class="muted">—</span>'}</td>
+      <td><a href="/dashboard/replay?t=${q.trajectory_A}" target="_blank" rel="noopener">#${q.trajectory_A}</a></td>
+      <td><a href="/dashboard/replay?t=${q.trajectory_B}" target="_blank" rel="noopener">#${q.trajectory_B}</a></td>
+      <td><a class="button small" href="/dashboard/replay?t=${q.trajectory_A},${q.trajectory_B}" target="_blank" rel="noopener">Replay pair</a></td></tr>`).join("");
+  }
+  $("q-iter").addEventListener("change", (ev) => {
+    S.qIter = Number(ev.target.value); S.queriesKey = null;
+    const st = S.studies.find((s) => s.id === S.selected); if (st) renderStudy(st);
+  });
+
+  // ------------------------------------------------------------------ misc
+
+  function esc(s) { return String(s).replace(/[&<>"']/g, (c) => ({"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;"}[c])); }
+  function showError(e) { if (e.message !== "unauthorised") $("s-action-error").textContent = e.message; }
+
+  let saved = null;
+  try { saved = localStorage.getItem(TOKEN_KEY); } catch (e) { /* ignore */ }
+  if (saved) login(saved); else $("login").hidden = false;
+})();

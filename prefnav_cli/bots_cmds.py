@@ -1,0 +1,202 @@
+"""``prefnav bots``: simulated participants that vote through the participants' HTTP API.
+
+Each bot holds one participant token and a hidden utility of what it sees, computed from the
+``GET /api/me/next`` payload only (the overlay series of SPEC §9: speed ``v``, ``omega``,
+``t_social``, ``r_stop``), exactly what a person's browser gets; it never sees w. Judgements
+are Bradley-Terry draws (:func:`preference.synthetic.choose`) at temperature ``--noise`` in
+utility units (0: always the better side).
+
+Utilities (per side, from the means over robots and steps):
+
+- ``speedy``: faster is better: ``u = speed / 0.05`` (1 unit per 0.05 m/s).
+- ``cautious``: slow, far from the others, never stopping: ``u = -closeness / 0.02 - stops / 0.01
+  - speed / 0.1``.
+- ``cafe``: what the paper's participants asked for: close to a relaxed walking pace
+  (:data:`CAFE_SPEED` m/s on average), few direction changes, keeping distance, few stops:
+  ``u = -|speed - CAFE_SPEED| / 0.1 - turning / 0.3 - closeness / 0.03 - stops / 0.02``.
+
+with ``speed`` the mean linear velocity (m/s), ``turning`` the mean |Δω|/Δt (rad/s², how
+jerky the steering is), ``closeness`` the mean ``max(0, 1 - t_social / 4)`` (the negated
+r_socialTimeScore) and ``stops`` the fraction of robot-steps with a stop or collision.
+
+Tokens: the API shows participant tokens only once, in the answer to ``POST /api/studies``;
+pass that JSON (or the dashboard's "Download links" file) with ``--links FILE``, or the tokens
+with ``--tokens``. With ``--drive`` and the admin token the bots also start each iteration and
+the validation, so a whole study runs unattended (dry runs, end-to-end tests).
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+import uuid
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+import typer
+
+app = typer.Typer()
+
+CAFE_SPEED = 0.75  #: m/s mean speed the `cafe` bots like (a relaxed indoor walking pace, stops included)
+
+
+def features(side: dict) -> dict[str, float]:
+    """Means over robots and steps of one side of a ``/api/me/next`` pair."""
+    ov = side["overlay"]
+    dt = float(side.get("dt", 0.15))
+    v = np.asarray(ov["v"], dtype=np.float64)
+    omega = np.asarray(ov["omega"], dtype=np.float64)
+    t_social = np.asarray(ov["t_social"], dtype=np.float64)
+    r_stop = np.asarray(ov["r_stop"], dtype=np.float64)
+    turning = float(np.abs(np.diff(omega, axis=0)).mean() / dt) if len(omega) > 1 else 0.0
+    return {"speed": float(v.mean()), "turning": turning,
+            "closeness": float(np.maximum(0.0, 1.0 - t_social / 4.0).mean()), "stops": float((r_stop < 0).mean())}
+
+
+def speedy(f: dict) -> float:
+    return f["speed"] / 0.05
+
+
+def cautious(f: dict) -> float:
+    return -f["closeness"] / 0.02 - f["stops"] / 0.01 - f["speed"] / 0.1
+
+
+def cafe(f: dict) -> float:
+    return -abs(f["speed"] - CAFE_SPEED) / 0.1 - f["turning"] / 0.3 - f["closeness"] / 0.03 - f["stops"] / 0.02
+
+
+UTILITIES: dict[str, Callable[[dict], float]] = {"speedy": speedy, "cautious": cautious, "cafe": cafe}
+
+
+def utility_of(side: dict, name: str) -> float:
+    return UTILITIES[name](features(side))
+
+
+def choose(pair: dict, name: str, noise: float, rng: np.random.Generator) -> str:
+    """'A' or 'B' for a ``/api/me/next`` pair (Bradley-Terry at temperature ``noise``)."""
+    from preference.synthetic import choose as bt_choose
+
+    ua, ub = utility_of(pair["A"], name), utility_of(pair["B"], name)
+    return "A" if bool(bt_choose(ua, ub, rng, temperature=noise)) else "B"
+
+
+def read_tokens(links: Path | None, tokens: str | None, study: int | None) -> list[str]:
+    """Tokens from ``--tokens`` or a links file (``POST /api/studies`` answer or the dashboard's download)."""
+    if tokens:
+        return [t.strip() for t in tokens.split(",") if t.strip()]
+    if links is None:
+        raise typer.BadParameter("give --links FILE (the JSON of the study's creation) or --tokens",
+                                 param_hint="--links")
+    data = json.loads(Path(links).read_text())
+    sid = data.get("id", data.get("study"))
+    if study is not None and sid is not None and int(sid) != study:
+        raise typer.BadParameter(f"{links} holds the links of study {sid}, not {study}", param_hint="--links")
+    out = [p["token"] for p in data.get("participants", []) if p.get("token")]
+    if not out:
+        raise typer.BadParameter(f"{links} has no participant tokens", param_hint="--links")
+    return out
+
+
+def run_bots(url: str, tokens: list[str], utility: str, *, study: int | None = None, noise: float = 0.3,
+             admin_token: str | None = None, drive: bool = False, until: str = "done", seed: int = 0,
+             poll_s: float = 0.5, timeout_s: float = 3600.0, echo: Callable[[str], None] = print) -> dict:
+    """Vote with every token until the study is done (or, ``until="round"``, no bot has a pair).
+
+    Returns counts: ``votes``, ``A``, ``B`` and ``rounds`` (iterations/validation started).
+    """
+    import httpx
+
+    if utility not in UTILITIES:
+        raise ValueError(f"unknown utility {utility!r}; one of {sorted(UTILITIES)}")
+    if drive and (admin_token is None or study is None):
+        raise ValueError("--drive needs --study and the admin token")
+    rng = np.random.default_rng(seed)
+    stats = {"votes": 0, "A": 0, "B": 0, "rounds": 0}
+    deadline = time.monotonic() + timeout_s
+    admin = {"Authorization": f"Bearer {admin_token}"} if admin_token else {}
+    with httpx.Client(base_url=url.rstrip("/"), timeout=30) as http:
+        while time.monotonic() < deadline:
+            voted = 0
+            done = 0
+            for tok in tokens:
+                auth = {"Authorization": f"Bearer {tok}"}
+                nxt = http.get("/api/me/next", headers=auth)
+                nxt.raise_for_status()
+                body = nxt.json()
+                if body["status"] == "done":
+                    done += 1
+                    continue
+                if body["status"] != "pair":
+                    continue
+                choice = choose(body, utility, noise, rng)
+                r = http.post("/api/me/votes", headers=auth,
+                              json={"query_id": body["query_id"], "choice": choice, "request_id": f"bot-{uuid.uuid4()}"})
+                if r.status_code == 409:  # answered meanwhile (another tab, another bot run)
+                    continue
+                r.raise_for_status()
+                voted += 1
+                stats["votes"] += 1
+                stats[choice] += 1
+            if voted:
+                echo(f"bots: {voted} votes ({stats['votes']} in all)")
+                continue
+            if done == len(tokens):
+                break
+            if drive:
+                st = http.get(f"/api/studies/{study}", headers=admin)
+                st.raise_for_status()
+                st = st.json()
+                if st["job"] and st["job"]["status"] == "failed":
+                    raise RuntimeError(f"study {study}: job failed: {st['job']['error']}")
+                if st["state"] == "done":
+                    break
+                path = {"start_iteration": "iterations", "start_validation": "validation"}.get(st["next_action"])
+                if path:
+                    r = http.post(f"/api/studies/{study}/{path}", headers=admin)
+                    if r.status_code != 409:  # 409: someone else moved it first
+                        r.raise_for_status()
+                        stats["rounds"] += 1
+                        echo(f"bots: started {'iteration ' + str(st['iteration'] + 1) if path == 'iterations' else 'the validation'}")
+                    continue
+            elif until == "round":
+                break
+            time.sleep(poll_s)
+        else:
+            raise TimeoutError(f"bots: not finished after {timeout_s:.0f} s ({stats})")
+    return stats
+
+
+@app.command("bots")
+def bots(
+    study: int = typer.Option(..., "--study", help="Study id."),
+    utility: str = typer.Option(..., "--utility", help="Hidden utility: speedy, cautious or cafe."),
+    noise: float = typer.Option(0.3, "--noise", min=0.0, help="Bradley-Terry temperature in utility units (0: noiseless)."),
+    url: Optional[str] = typer.Option(None, "--url", help="Server URL (default PREFNAV_PUBLIC_URL or http://HOST:PORT)."),
+    links: Optional[Path] = typer.Option(None, "--links", exists=True, dir_okay=False,
+                                         help="JSON with the participants' tokens: the POST /api/studies answer or the dashboard's download."),
+    tokens: Optional[str] = typer.Option(None, "--tokens", help="Comma-separated participant tokens (instead of --links)."),
+    drive: bool = typer.Option(False, "--drive", help="Also start iterations and the validation (needs the admin token)."),
+    admin_token: Optional[str] = typer.Option(None, "--admin-token", envvar="PREFNAV_ADMIN_TOKEN",
+                                              help="Experimenter token, for --drive (default PREFNAV_ADMIN_TOKEN)."),
+    until: str = typer.Option("done", "--until", help="done: until the study is done; round: until no bot has a pair."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the judgement noise."),
+    timeout: float = typer.Option(3600.0, "--timeout", help="Give up after this many seconds."),
+):
+    """Simulated participants: vote on every pair with a hidden utility, through the HTTP API."""
+    if utility not in UTILITIES:
+        raise typer.BadParameter(f"one of {', '.join(UTILITIES)}", param_hint="--utility")
+    if until not in ("done", "round"):
+        raise typer.BadParameter("done or round", param_hint="--until")
+    if drive and not admin_token:
+        raise typer.BadParameter("--drive needs the admin token (--admin-token or PREFNAV_ADMIN_TOKEN)",
+                                 param_hint="--admin-token")
+    if url is None:
+        from server.config import Settings
+
+        url = os.environ.get("PREFNAV_PUBLIC_URL") or Settings().base_url
+    toks = read_tokens(links, tokens, study)
+    typer.echo(f"bots: {len(toks)} participants of study {study}, utility {utility}, noise {noise}, server {url}")
+    stats = run_bots(url, toks, utility, study=study, noise=noise, admin_token=admin_token, drive=drive,
+                     until=until, seed=seed, timeout_s=timeout, echo=typer.echo)
+    typer.echo(json.dumps({"study": study, "utility": utility, **stats}))

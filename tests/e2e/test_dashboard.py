@@ -1,0 +1,83 @@
+"""The experimenter in a real browser: log in, create a study, start an iteration, watch bots'
+votes arrive, see the trained results, and replay a pair in the viewer."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from prefnav_cli.bots_cmds import run_bots
+from tests.e2e.conftest import ADMIN
+from tests.server.conftest import wait_for
+
+pytestmark = pytest.mark.e2e
+
+
+def test_dashboard_creates_starts_and_shows_progress(e2e_server, browser, artifacts):
+    from playwright.sync_api import expect
+
+    url = e2e_server.url
+    ctx = browser.new_context(viewport={"width": 1440, "height": 1000})
+    page = ctx.new_page()
+    page.goto(url + "/dashboard")
+    page.fill("#token", "wrong-token")
+    page.click("#login-form button")
+    expect(page.locator("#login-error")).to_contain_text("not accepted")
+    page.fill("#token", ADMIN)
+    page.click("#login-form button")
+    expect(page.locator("#no-studies")).to_be_visible()
+
+    form = page.locator("#create-form")
+    form.locator("[name=name]").fill("Cafe pilot")
+    form.locator("[name=participants]").fill("alice, bob")
+    form.locator("[name=iterations]").fill("2")
+    form.locator("[name=pairs_per_participant]").fill("1")
+    form.locator("[name=validation_per_participant]").fill("1")
+    form.locator("[name=steps]").fill("20")
+    form.locator("[name=agents]").fill("3")
+    form.locator("[name=controller]").select_option("scripted")
+    page.locator("details summary").click()
+    form.locator("[name=n_update]").fill("150")
+    form.locator("[name=n_sample]").fill("200")
+    form.locator("[name=n_forward]").fill("10")
+    form.locator("button[type=submit]").click()
+
+    expect(page.locator("#s-name")).to_contain_text("Cafe pilot")
+    expect(page.locator("#links-notice")).to_be_visible()
+    expect(page.locator("#participants button", has_text="Copy")).to_have_count(2)
+    start = page.locator("#btn-iteration")
+    expect(start).to_have_text("Start iteration 1", timeout=60_000)
+    expect(start).to_be_enabled()
+    page.screenshot(path=str(artifacts / "dashboard-1-created.png"), full_page=True)
+    start.click()
+    expect(page.locator("#s-state")).to_have_text("collecting votes")
+
+    links = json.loads(page.evaluate("() => localStorage.getItem('prefnav.links.1')"))
+    tokens = [p["token"] for p in links["participants"]]
+    assert len(tokens) == 2
+    # One bot votes: the dashboard shows one of two votes in.
+    run_bots(url, tokens[:1], "cafe", study=1, until="round", echo=lambda s: None)
+    expect(page.locator("#p-title")).to_contain_text("1 of 2 votes this round", timeout=10_000)
+    page.screenshot(path=str(artifacts / "dashboard-2-progress.png"), full_page=True)
+
+    run_bots(url, tokens[1:], "cafe", study=1, until="round", echo=lambda s: None)
+    wait_for(url, 1, lambda s: s["state"] == "ready")
+    expect(page.locator("#btn-iteration")).to_have_text("Start iteration 2", timeout=20_000)
+    expect(page.locator("#results")).to_be_visible(timeout=20_000)
+    expect(page.locator("#w-best")).to_contain_text("w_maxV")
+    expect(page.locator("#charts-params svg")).to_have_count(7)
+    expect(page.locator("#s-job")).to_contain_text("Done")
+    page.screenshot(path=str(artifacts / "dashboard-3-trained.png"), full_page=True)
+
+    # Replay a pair of iteration 1 in the viewer (admin token from this browser's storage).
+    with ctx.expect_page() as new:
+        page.locator("#queries a", has_text="Replay pair").first.click()
+    replay = new.value
+    viewer = replay.frame_locator("#viewer")
+    expect(viewer.get_by_text("Trajectories A = #")).to_be_visible(timeout=60_000)
+    expect(viewer.get_by_text("maxV").first).to_be_visible()
+    replay.screenshot(path=str(artifacts / "dashboard-4-replay.png"))
+    ctx.close()
+    assert ADMIN not in e2e_server.log()
+    for t in tokens:
+        assert t not in e2e_server.log()

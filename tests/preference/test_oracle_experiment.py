@@ -1,0 +1,152 @@
+"""The oracle experiment at a tiny budget: its JSON, resuming, the report's numbers."""
+import json
+
+import numpy as np
+import pytest
+
+from preference.experiment import (
+    ExperimentConfig,
+    ExperimentMismatch,
+    eval_seeds,
+    pending,
+    query_seed,
+    run_experiment,
+)
+from preference.report import checks, summarize, table_markdown, write_report
+from sim import params as navparams
+from sim.scripted import ScriptedController
+
+TINY = ExperimentConfig(iterations=2, n_query=3, n_update=30, n_sample=30, n_forward=4, n_agents=3,
+                        steps=30, eval_seeds=2, top_k=4)
+SCRIPTED = {"kind": "scripted"}
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory, structured_world):
+    out = tmp_path_factory.mktemp("oracle")
+    written = run_experiment(out, metrics=["mixed", "social"], envs=["structured"], trials=1,
+                             methods=["alg2", "random"], controller=ScriptedController(),
+                             controller_id=SCRIPTED, config=TINY, worlds={"structured": structured_world})
+    return out, written
+
+
+def test_tiny_run_writes_every_cell_with_its_curves(tiny_run):
+    out, written = tiny_run
+    assert sorted(written) == sorted([
+        "baselines__structured__t0.json",
+        "mixed__structured__t0__alg2.json", "mixed__structured__t0__random.json",
+        "social__structured__t0__alg2.json", "social__structured__t0__random.json"])
+    cell = json.loads((out / "cells" / "mixed__structured__t0__alg2.json").read_text())
+    assert (cell["metric"], cell["env"], cell["trial"], cell["method"]) == ("mixed", "structured", 0, "alg2")
+    assert [r["queries"] for r in cell["iterations"]] == [3, 6]
+    for row in cell["iterations"]:
+        assert row["top_k"] == TINY.top_k
+        assert np.isfinite([row["top1"], row["top10_mean"], row["compute_s"], row["query_s"],
+                            row["eval_s"]]).all()
+        navparams.validate(np.array(row["top1_w"]))
+    # Fresh evaluation seeds: none of them is a query seed.
+    assert cell["query_seeds"] == [query_seed(0, 0), query_seed(0, 1)]
+    assert cell["eval_seeds"] == eval_seeds(0, 2)
+    assert not set(cell["query_seeds"]) & set(cell["eval_seeds"])
+    base = json.loads((out / "cells" / "baselines__structured__t0.json").read_text())
+    assert set(base["baselines"]) == set(navparams.BASELINES)
+    assert set(base["baselines"]["mid_mid"]) == {"waypointDist", "social", "mixed"}
+
+
+def test_top1_is_scored_like_a_baseline_on_the_same_seeds(tiny_run, structured_world):
+    """Re-scoring the reported top-1 w independently gives the reported number."""
+    from preference.oracle import MetricEvaluator, PairRenderer
+
+    out, _ = tiny_run
+    cell = json.loads((out / "cells" / "social__structured__t0__random.json").read_text())
+    last = cell["iterations"][-1]
+    renderer = PairRenderer(structured_world, ScriptedController(), n_agents=TINY.n_agents, steps=TINY.steps)
+    ev = MetricEvaluator(renderer, cell["eval_seeds"])
+    assert ev.metric(np.array([last["top1_w"]]), "social")[0] == pytest.approx(last["top1"])
+
+
+def test_results_json_table_and_figure(tiny_run):
+    out, _ = tiny_run
+    results = write_report(out)
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk["format"] == "prefnav-oracle-results"
+    assert on_disk["metrics"] == ["social", "mixed"] and on_disk["envs"] == ["structured"]
+    assert on_disk["methods"] == ["alg2", "random"]
+    entry = on_disk["summary"]["mixed"]["structured"]
+    assert entry["best_baseline"]["name"] in navparams.BASELINES
+    assert entry["best_baseline"]["mean"] == max(b["mean"] for b in entry["baselines"].values())
+    for method in ("alg2", "random"):
+        me = entry["methods"][method]
+        assert me["queries"] == [3, 6] and len(me["top1_mean"]) == len(me["top10_mean"]) == 2
+        assert me["compute_s_per_iteration"] >= 0
+    assert on_disk["controller"] == SCRIPTED and on_disk["config"] == TINY.to_dict()
+    assert results["checks"]["budget"] == 6
+    table = (out / "table.md").read_text()
+    assert "| mixed | structured | Algorithm 2 (n=1) |" in table and "6 queries" in table
+    assert (out / "figure.png").stat().st_size > 10_000
+
+
+def test_rerun_skips_finished_cells_and_refuses_another_config(tiny_run, structured_world):
+    out, _ = tiny_run
+    assert pending(out, ["mixed", "social"], ["structured"], 1, ["alg2", "random"]) == []
+    again = run_experiment(out, metrics=["mixed", "social"], envs=["structured"], trials=1,
+                           methods=["alg2", "random"], controller=ScriptedController(),
+                           controller_id=SCRIPTED, config=TINY, worlds={"structured": structured_world})
+    assert again == []
+    with pytest.raises(ExperimentMismatch, match="another run"):
+        run_experiment(out, metrics=["mixed"], envs=["structured"], trials=1, methods=["alg2"],
+                       controller=ScriptedController(), controller_id=SCRIPTED,
+                       config=ExperimentConfig(iterations=3, n_query=3, n_update=30, n_sample=30,
+                                               n_forward=4, n_agents=3, steps=30, eval_seeds=2, top_k=4),
+                       worlds={"structured": structured_world})
+    with pytest.raises(ExperimentMismatch):
+        run_experiment(out, metrics=["mixed"], envs=["structured"], trials=1, methods=["alg2"],
+                       controller=ScriptedController(), controller_id={"kind": "policy", "sha256": "x"},
+                       config=TINY, worlds={"structured": structured_world})
+
+
+def test_bad_experiment_arguments(tmp_path):
+    with pytest.raises(ValueError, match="unknown metric"):
+        run_experiment(tmp_path, metrics=["speed"], controller=None, controller_id=SCRIPTED, config=TINY)
+    with pytest.raises(ValueError, match="unknown environment"):
+        run_experiment(tmp_path, envs=["cafe"], controller=None, controller_id=SCRIPTED, config=TINY)
+    with pytest.raises(ValueError, match="n_query"):
+        ExperimentConfig(n_query=1)
+
+
+def _fake_cell(metric, env, trial, method, top1):
+    return {"format": "prefnav-oracle-cell", "metric": metric, "env": env, "trial": trial, "method": method,
+            "iterations": [{"iteration": i + 1, "queries": 10 * (i + 1), "top1": v, "top10_mean": v - 1,
+                            "top_k": 10, "top1_w": list(navparams.BASELINES["mid_mid"]),
+                            "compute_s": 0.5, "query_s": 1.0, "eval_s": 1.0} for i, v in enumerate(top1)]}
+
+
+def test_summary_statistics_and_acceptance_counts():
+    cfg = ExperimentConfig().to_dict()
+    run = {"config": cfg, "controller": SCRIPTED}
+    cells, bases = [], []
+    for t in range(3):
+        # structured: alg2 climbs to 10 + t; random stays at 8; unstructured: alg2 below baseline.
+        cells.append(_fake_cell("mixed", "structured", t, "alg2", [5.0 + t, 7.0, 8.0, 9.0, 10.0 + t,
+                                                                   10.0, 10.0, 10.0, 10.0, 10.0 + t]))
+        cells.append(_fake_cell("mixed", "structured", t, "random", [8.0] * 10))
+        cells.append(_fake_cell("mixed", "unstructured", t, "alg2", [1.0] * 10))
+        cells.append(_fake_cell("mixed", "unstructured", t, "random", [2.0] * 10))
+        for env in ("structured", "unstructured"):
+            bases.append({"format": "prefnav-oracle-cell", "env": env, "trial": t, "baselines": {
+                n: {"waypointDist": 0.0, "social": 0.0, "mixed": (9.0 if n == "max_mid" else 3.0) + t}
+                for n in navparams.BASELINES}})
+    res = summarize(run, cells, bases)
+    s = res["summary"]["mixed"]["structured"]
+    assert s["best_baseline"] == {"name": "max_mid", "mean": 10.0, "sd": pytest.approx(1.0)}
+    alg = s["methods"]["alg2"]
+    assert alg["top1_mean"][1] == 7.0 and alg["top1_sd"][1] == 0.0
+    assert alg["top1_mean"][-1] == pytest.approx(11.0) and alg["top1_sd"][-1] == pytest.approx(1.0)
+    ch = checks(res["summary"])
+    assert ch["budget"] == 100
+    assert ch["alg2_ge_best_baseline"] == {"count": 1, "of": 2, "cells": ["mixed/structured"]}
+    assert ch["alg2_ge_random"] == {"count": 1, "of": 2, "cells": ["mixed/structured"]}
+    table = table_markdown(res)
+    assert "20 queries | 50 queries | 100 queries" in table
+    assert "| mixed | structured | Algorithm 2 (n=3) | 7.0 ± 0.0 | 11.0 ± 1.0 | 11.0 ± 1.0 | 0.50 |" in table
+    assert "best baseline `max_mid`" in table
