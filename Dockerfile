@@ -16,11 +16,11 @@ RUN useradd --create-home --uid 10001 prefnav && mkdir -p /data /app && chown pr
 WORKDIR /app
 COPY --chown=prefnav:prefnav . /app
 USER prefnav
-RUN bash scripts/setup.sh --no-test-extra
+RUN bash scripts/setup.sh --extras=postgres
 
 VOLUME ["/data"]
 EXPOSE 8000 8080
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \
     CMD .venv/bin/python -c "import urllib.request,sys; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=4).status != 200)"
 # The same command the README runs (migrations run at start).
-CMD [".venv/bin/prefnav", "serve"]
+CMD [".venv/bin/prefnav", "serve", "--demo"]

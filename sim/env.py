@@ -20,6 +20,10 @@ Choices where the paper is silent (SPEC "unspecified"), kept consistent everywhe
   the other agents' squares (extrapolated with their current velocities) within 3 m for the
   social term (4 s horizon; beyond it t_social reads 4 s, the largest w_socialLimit).
 - Emergency stop: obstacle TTC < 1 s or agent TTC < 1 s: linear velocity 0 this step, r_stop.
+  It also fires when the commanded turn alone would swing a corner of the square into a
+  segment or another robot (checked exactly); then the turn is held too (v = omega = 0).
+  Without this, a robot stopped close to a wall "collides" by turning in place, which the
+  paper's rule (linear velocity only) does not prevent.
 - Collision: if the new pose of a robot overlaps a segment or another robot, it stays at its
   previous pose with v = 0; that is a collision (r_stop too, counted apart from stops).
 - The agent's pose starts each step collision-free, so no robot ever ends a step inside
@@ -229,6 +233,12 @@ class NavEnv:
         v_new = np.where(v_cmd > self.v, np.minimum(v_cmd, self.v + dv_up), np.maximum(v_cmd, self.v - dv_dn))
         dom = w[..., P.ACC_W] * DT
         om_new = np.clip(om_cmd, self.om - dom, self.om + dom)
+        # A turn that would swing a corner into something fires the emergency stop as well and
+        # is held: the robot halts (v = omega = 0) instead of touching. Backing out straight is
+        # always possible, so this never traps a robot.
+        blocked = self._turn_blocked(_wrap(self.theta + om_new * DT))
+        om_new = np.where(blocked, 0.0, om_new)
+        stop |= blocked
         v_new = np.where(stop, 0.0, v_new)
 
         old_pos, old_th = self.pos.copy(), self.theta.copy()
@@ -380,6 +390,25 @@ class NavEnv:
         iy = np.clip(np.floor(f[..., 1]).astype(np.int64), 0, ny - 1)
         off = np.hypot(f[..., 0] - ix - 0.5, f[..., 1] - iy - 0.5) * CELL
         return w.clearance[w.cell_offset[lid] + ix * ny + iy] - off
+
+    def _turn_blocked(self, new_th: np.ndarray) -> np.ndarray:
+        """Robots whose square, turned in place to ``new_th``, would touch a segment or another
+        robot's current square: ``(E, N)`` bool (exact tests, near candidates only)."""
+        blocked = np.zeros((self.E, self.N), bool)
+        turning = np.abs(_wrap(new_th - self.theta)) > 1e-12
+        near = turning & (self.clean_scan.min(axis=-1) < ROBOT_HALF * math.sqrt(2) + 0.02)
+        if near.any():
+            e, i = np.nonzero(near)
+            blocked[e, i] = self._overlaps_static(e, self.pos[e, i], new_th[e, i])
+        d = self.pos[:, None, :, :] - self.pos[:, :, None, :]
+        close = np.sum(d * d, axis=-1) < (2 * ROBOT_HALF * math.sqrt(2)) ** 2
+        close[:, np.arange(self.N), np.arange(self.N)] = False
+        close &= turning[:, :, None]
+        e, i, j = np.nonzero(close)
+        if len(e):
+            hit = squares_overlap(d[e, i, j], self.theta[e, j] - new_th[e, i], new_th[e, i], ROBOT_HALF - 1e-9)
+            blocked[e[hit], i[hit]] = True
+        return blocked
 
     def _overlaps_static(self, e: np.ndarray, pos: np.ndarray, th: np.ndarray) -> np.ndarray:
         """Exact test: does the square at ``pos (C, 2)``, ``th (C,)`` touch any segment of its layout?"""

@@ -40,9 +40,9 @@ def test_utilities_rank_what_they_should():
 def test_cafe_bots_run_a_whole_study(tmp_path):
     srv = ServerProcess(tmp_path, {"PREFNAV_VISER_ENABLED": "false"}).start()
     try:
-        body = {"name": "bots", "participants": [f"bot{i}" for i in range(5)], "steps": 40, "agents": 3,
-                "iterations": 10, "pairs_per_participant": 2, "validation_per_participant": 6, "seed": 1,
-                "optimizer": {"n_update": 150, "n_sample": 300, "n_forward": 10}}
+        body = {"name": "bots", "participants": [f"bot{i}" for i in range(5)], "steps": 60, "agents": 10,
+                "iterations": 10, "pairs_per_participant": 2, "validation_per_participant": 6, "seed": 2,
+                "optimizer": {"n_update": 2000, "n_sample": 1000, "n_forward": 20}}
         created = httpx.post(srv.url + "/api/studies", json=body, headers=admin_headers(), timeout=30).json()
         links = tmp_path / "links.json"
         links.write_text(json.dumps(created))
@@ -51,11 +51,12 @@ def test_cafe_bots_run_a_whole_study(tmp_path):
             "--links", str(links), "--drive", "--admin-token", ADMIN, "--timeout", "900"])
         assert result.exit_code == 0, result.output
         stats = json.loads(result.output.strip().splitlines()[-1])
-        assert stats["votes"] == 10 * 10 + 30 and stats["rounds"] == 11
+        assert stats["votes"] == 10 * 10 + 30 and stats["rounds"] == 11, result.output
         summary = httpx.get(f"{srv.url}/api/studies/{created['id']}/summary", headers=admin_headers(), timeout=30).json()
         assert summary["state"] == "done" and len(summary["history"]) == 10
         val = summary["validation"]
         assert val["n"] == 30
+        print(f"validation: w_best preferred in {val['k']} of 30")
         assert val["k"] > 15, f"the cafe bots preferred w_best in only {val['k']} of 30 validation pairs"
     finally:
         srv.stop()

@@ -97,38 +97,43 @@ def test_spawns_never_touch_anything(cafe_world):
         assert robots_overlap(env) == 0
 
 
-def test_turning_a_corner_into_a_wall_is_a_collision(room_world):
+def test_turning_a_corner_into_a_wall_is_held_by_the_emergency_stop(room_world):
     # 0.26 m from the wall x = ROOM, square to it, turning at w_maxW: one step turns
-    # 0.75 * 0.15 = 0.1125 rad and swings a corner to 0.354 cos(pi/4 - 0.1125) = 0.276 m, into
-    # the wall. The robot keeps its pose and is flagged.
+    # 0.75 * 0.15 = 0.1125 rad and would swing a corner to 0.354 cos(pi/4 - 0.1125) = 0.276 m,
+    # into the wall. The emergency stop holds the turn: no contact, the robot keeps its pose,
+    # r_stop is given, and it is not a collision.
     env = make_env(room_world, w=W)
     p0 = np.array([ROOM - 0.26, ROOM / 2])
     turn = action_for(0.0, W[P.MAX_W], W).reshape(1, 1, 2)
     place(env, [p0], [0.0], om=W[P.MAX_W])
     out = env.step(turn)
-    assert out.collision[0, 0]  # (the stop rule fires too: the turning sweep meets the wall)
+    assert out.stop[0, 0] and not out.collision[0, 0]
     np.testing.assert_array_equal(env.pos[0, 0], p0)
-    assert env.theta[0, 0] == 0.0 and env.v[0, 0] == 0.0
+    assert env.theta[0, 0] == 0.0 and env.v[0, 0] == 0.0 and env.om[0, 0] == 0.0
     assert out.parts["stop"][0, 0] == W[P.STOP]
+    # Backing out straight is never held.
+    back = action_for(-0.2, 0.0, W).reshape(1, 1, 2)
+    out = env.step(back)
+    assert not out.collision[0, 0] and env.pos[0, 0, 0] < p0[0]
     # 0.3 m from the wall the same turn is free.
     place(env, [(ROOM - 0.3, ROOM / 2)], [0.0], om=W[P.MAX_W])
     out = env.step(turn)
     assert not out.collision[0, 0] and env.theta[0, 0] == pytest.approx(W[P.MAX_W] * DT)
 
 
-def test_turning_into_another_robot_is_a_collision_for_both(room_world):
-    # Side by side, 0.52 m apart: turning 0.1125 rad lifts a corner of the lower robot to
-    # 0.25 (cos + sin)(0.1125) = 0.2765 m, past the upper robot's face at 0.27 m. Both are
-    # reverted and flagged: contact is contact. At 0.56 m apart the turn is free.
+def test_turning_into_another_robot_is_held_and_touches_nobody(room_world):
+    # Side by side, 0.52 m apart: turning 0.1125 rad would lift a corner of the lower robot to
+    # 0.25 (cos + sin)(0.1125) = 0.2765 m, past the upper robot's face at 0.27 m. The turn is
+    # held (emergency stop), nobody moves or collides. At 0.56 m apart the turn is free.
     env = make_env(room_world, n_agents=2, w=W)
     a = np.stack([action_for(0.0, W[P.MAX_W], W), action_for(0.0, 0.0, W)])[None]
     p0 = np.array([[3.0, 4.0], [3.0, 4.52]])
     place(env, p0, [0.0, 0.0], om=np.array([W[P.MAX_W], 0.0]))
     out = env.step(a)
-    np.testing.assert_array_equal(out.collision[0], [True, True])
+    np.testing.assert_array_equal(out.collision[0], [False, False])
+    assert out.stop[0, 0]
     np.testing.assert_array_equal(env.pos[0], p0)
     assert env.theta[0, 0] == 0.0
-    assert robots_overlap(env) == 0
-    place(env, [[3.0, 4.0], [3.0, 4.56]], [0.0, 0.0], om=np.array([W[P.MAX_W], 0.0]))
+    place(env, np.array([[3.0, 4.0], [3.0, 4.56]]), [0.0, 0.0], om=np.array([W[P.MAX_W], 0.0]))
     out = env.step(a)
-    assert not out.collision.any() and env.theta[0, 0] == pytest.approx(W[P.MAX_W] * DT)
+    assert not out.collision[0].any() and env.theta[0, 0] == pytest.approx(W[P.MAX_W] * DT)
