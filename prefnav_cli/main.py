@@ -25,6 +25,7 @@ _PARTS = [
     ("prefnav_cli.policy_cmds", None),
     ("prefnav_cli.preference_cmds", None),
     ("prefnav_cli.server_cmds", None),
+    ("prefnav_cli.bots_cmds", None),
 ]
 
 for _module, _name in _PARTS:

@@ -76,6 +76,7 @@ def create_study(body: StudyCreate, request: Request, session: SessionDep, _: Ad
     if body.optimizer is not None:
         overrides["optimizer"] = body.optimizer.model_dump(exclude_none=True)
     study, tokens = svc.create_study(session, body.name, body.participants, **overrides)
+    session.commit()  # committed before the answer (the session dependency commits only after it)
     request.app.state.notify()
     base = request.app.state.settings.base_url
     return {"id": study.id, "name": study.name, "state": study.state, "settings": study.settings,
@@ -94,7 +95,9 @@ def get_study(study_id: StudyId, session: SessionDep, _: AdminDep):
 
 @router.post("/studies/{study_id}/iterations", response_model=StudyStatus, tags=["experimenter"])
 def start_iteration(study_id: StudyId, session: SessionDep, _: AdminDep):
-    return svc.status(session, svc.start_iteration(session, study_id))
+    study = svc.start_iteration(session, study_id)
+    session.commit()  # a second click after this answer must see the move (409), not repeat it
+    return svc.status(session, study)
 
 
 @router.get("/studies/{study_id}/iterations/{k}", tags=["experimenter"])
@@ -117,6 +120,7 @@ def get_iteration(study_id: StudyId, k: IterNo, session: SessionDep, _: AdminDep
 @router.post("/studies/{study_id}/validation", response_model=StudyStatus, tags=["experimenter"])
 def start_validation(study_id: StudyId, request: Request, session: SessionDep, _: AdminDep):
     st = svc.start_validation(session, study_id)
+    session.commit()
     request.app.state.notify()
     return svc.status(session, st)
 

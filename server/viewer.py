@@ -63,8 +63,9 @@ POLL_S = 3.0  #: how often a waiting participant's state is checked
 CONFIRM_S = 1.2  #: how long the vote confirmation shows before the next pair
 TRAIL_STEPS = 12  #: trail length in steps (1.8 s)
 GAP = 3.0  #: metres between the two cafes
-CAMERA_POSITION = (15.5, -8.0, 15.0)  #: above the entrance side, both cafes in view
+CAMERA_POSITION = (15.5, -8.0, 15.0)  #: before the scene is fitted to the client's canvas
 CAMERA_LOOK_AT = (15.5, 4.4, 0.0)
+CAMERA_DIRECTION = np.array([0.0, -0.56, 0.83]) / math.hypot(0.56, 0.83)  #: from the entrance side, 56° up
 SPEEDS = {"1×": 1.0, "2×": 2.0, "4×": 4.0}
 SIDE_COLOR = {"A": (37, 99, 235), "B": (234, 88, 12)}
 SIDE_HEX = {"A": "#2563eb", "B": "#ea580c"}
@@ -543,6 +544,7 @@ class StudyViewer:
         g["status"].content = f"### {pair.title}\n{pair.subtitle}"
         self._set_visible(sess, True, None)
         dt = next(iter(pair.sides.values())).dt
+        g["slider"].value = 0.0  # first, so the old value never exceeds the new maximum
         g["slider"].max = round(pair.steps * dt, 2)
         g["slider"].step = dt
         g["slider"].value = round(sess.step * dt, 2)
@@ -605,6 +607,50 @@ class StudyViewer:
         sess.scene["static"] = handles
         sess.scene["static_sides"] = tuple(pair.sides)
         sess.layout_built = name
+        offs = [off for side, off in self._offsets(pair).items() if side in pair.sides]
+        self._fit_camera(sess, (x0 + min(offs), y0, x1 + max(offs), y1))
+
+    def _fit_camera(self, sess: ClientSession, box: tuple[float, float, float, float]) -> None:
+        """Frame the floor box ``(x0, y0, x1, y1)`` in this client's canvas (its aspect and fov).
+
+        The canvas shrinks once the docked panel appears, so the view is fitted again when the
+        camera reports a new aspect, as long as the participant has not moved the camera.
+        """
+        cam = sess.client.camera
+        if "fit_box" not in sess.scene:
+            cam.on_update(lambda c: self._refit(sess))
+        sess.scene["fit_box"] = box
+        try:
+            aspect, fov = float(cam.aspect), float(cam.fov)
+        except Exception:  # noqa: BLE001 - no camera message yet: keep the default view
+            return
+        if not (aspect > 0 and 0 < fov < math.pi):
+            return
+        x0, y0, x1, y1 = box
+        half_w = 0.5 * (x1 - x0) + 1.0
+        half_h = 0.5 * ((y1 - y0) * CAMERA_DIRECTION[2] + 2.0)  # floor depth as seen from above, plus labels
+        t = math.tan(fov / 2)
+        # The near (entrance) edge is closer to the camera than the centre, so it looks wider.
+        near_gain = 0.5 * (y1 - y0) * math.hypot(CAMERA_DIRECTION[0], CAMERA_DIRECTION[1])
+        dist = max(half_w / (t * aspect) + near_gain, half_h / t) * 1.03
+        look = np.array([(x0 + x1) / 2, (y0 + y1) / 2 - 0.2, 0.0])
+        cam.position = tuple(look + dist * CAMERA_DIRECTION)  # (moving the position also moves look_at)
+        cam.look_at = tuple(look)
+        sess.scene["fit"] = (aspect, np.array(cam.position, dtype=float))
+
+    @_guarded
+    def _refit(self, sess: ClientSession) -> None:
+        fit = sess.scene.get("fit")
+        if fit is None or "fit_box" not in sess.scene:
+            return
+        aspect, pos = fit
+        cam = sess.client.camera
+        if abs(float(cam.aspect) - aspect) < 0.02 * aspect:
+            return
+        if np.linalg.norm(np.asarray(cam.position, dtype=float) - pos) > 0.05:
+            return  # the participant moved the camera: leave it
+        with sess.lock:
+            self._fit_camera(sess, sess.scene["fit_box"])
 
     def _build_dynamic(self, sess: ClientSession, pair: PairData) -> None:
         scene = sess.client.scene
@@ -696,6 +742,10 @@ class StudyViewer:
                 text = "" if k < 0 else f"{sd.v[kk, i]:.1f} m/s"
                 if lab.text != text:
                     lab.text = text
+        if pair.query_id is not None and not sess.can_vote and not sess.voting:
+            pct = int(100 * min(sess.progress.watched, pair.steps) / max(pair.steps, 1))
+            g["vote_hint"].content = ("Press **Play** and watch both runs to the end; then the buttons turn on."
+                                      + (f" Watched so far: {pct}%." if pct else ""))
         sess.dirty_numbers = False
         sess.last_numbers = time.monotonic()
 

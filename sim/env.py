@@ -396,7 +396,7 @@ class NavEnv:
         robot's current square: ``(E, N)`` bool (exact tests, near candidates only)."""
         blocked = np.zeros((self.E, self.N), bool)
         turning = np.abs(_wrap(new_th - self.theta)) > 1e-12
-        near = turning & (self.clean_scan.min(axis=-1) < ROBOT_HALF * math.sqrt(2) + 0.02)
+        near = turning & (self._static_clearance(self.pos) < ROBOT_HALF * math.sqrt(2) + 0.02)
         if near.any():
             e, i = np.nonzero(near)
             blocked[e, i] = self._overlaps_static(e, self.pos[e, i], new_th[e, i])

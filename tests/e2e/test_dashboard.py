@@ -13,7 +13,7 @@ from tests.server.conftest import wait_for
 pytestmark = pytest.mark.e2e
 
 
-def test_dashboard_creates_starts_and_shows_progress(e2e_server, browser, artifacts):
+def test_dashboard_creates_starts_and_shows_progress(browser, e2e_server, artifacts):
     from playwright.sync_api import expect
 
     url = e2e_server.url

@@ -37,7 +37,7 @@ def test_unknown_link_is_a_friendly_404(e2e_server):
     assert r.headers["referrer-policy"] == "no-referrer"
 
 
-def test_participant_plays_votes_resumes_and_waits(e2e_server, study, browser, artifacts):
+def test_participant_plays_votes_resumes_and_waits(browser, e2e_server, study, artifacts):
     from playwright.sync_api import expect
 
     url, sid = e2e_server.url, study["id"]
