@@ -31,12 +31,17 @@ ADMIN = "bench-admin-token-" + uuid.uuid4().hex
 H = {"Authorization": f"Bearer {ADMIN}"}
 
 
-def start_server(data_dir: Path, controller: str) -> tuple[subprocess.Popen, str]:
+def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+        return s.getsockname()[1]
+
+
+def start_server(data_dir: Path, controller: str) -> tuple[subprocess.Popen, str]:
+    port = _free_port()
     env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
-           "PREFNAV_CONTROLLER": controller, "PREFNAV_WORKER_POLL_S": "0.1"}
+           "PREFNAV_CONTROLLER": controller, "PREFNAV_WORKER_POLL_S": "0.1",
+           "PREFNAV_VISER_PORT": str(_free_port())}
     proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--port", str(port),
                              "--log-level", "warning"], env=env, cwd=ROOT)
     url = f"http://127.0.0.1:{port}"
@@ -64,15 +69,26 @@ def wait(url, sid, pred, timeout=600):
 def vote_latency(url: str, participants: int, pairs: int) -> dict:
     body = {"name": "load", "participants": [f"p{i}" for i in range(participants)], "pairs_per_participant": pairs,
             "iterations": 1, "steps": 20, "agents": 3, "auto_advance": True, "controller": "scripted",
-            "optimizer": {"n_update": 100, "n_sample": 100, "n_forward": 5}}
-    created = httpx.post(url + "/api/studies", json=body, headers=H, timeout=60).json()
+            "optimizer": {"n_update": 100, "n_sample": 2 * participants * pairs, "n_forward": 5}}
+    r = httpx.post(url + "/api/studies", json=body, headers=H, timeout=60)
+    if r.status_code != 201:
+        raise RuntimeError(r.text)
+    created = r.json()
     wait(url, created["id"], lambda s: s["state"] == "collecting")
     lat: list[float] = []
+    errors: list[str] = []
     lock = threading.Lock()
     barrier = threading.Barrier(participants)
 
     def run(tok):
-        with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {tok}"}, timeout=30) as c:
+        try:
+            _run(tok)
+        except Exception as exc:  # noqa: BLE001 - reported below, never silently dropped
+            with lock:
+                errors.append(repr(exc))
+
+    def _run(tok):
+        with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {tok}"}, timeout=60) as c:
             barrier.wait()
             for _ in range(pairs):
                 nxt = c.get("/api/me/next").json()
@@ -90,6 +106,8 @@ def vote_latency(url: str, participants: int, pairs: int) -> dict:
         t.start()
     for t in threads:
         t.join()
+    if errors:
+        raise RuntimeError(f"{len(errors)} participants failed, e.g. {errors[0]}")
     a = np.array(lat)
     return {"benchmark": "vote_latency", "participants": participants, "votes": len(a),
             "p50_ms": round(float(np.percentile(a, 50)), 2), "p99_ms": round(float(np.percentile(a, 99)), 2),

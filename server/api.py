@@ -23,11 +23,18 @@ bearer = HTTPBearer(auto_error=False, description="Admin token or a participant'
 
 
 def get_session(request: Request):
+    """A write transaction; handlers commit it before answering, so the lock is short."""
     with request.app.state.db.session() as s:
         yield s
 
 
+def get_read_session(request: Request):
+    with request.app.state.db.read_session() as s:
+        yield s
+
+
 SessionDep = Annotated[Session, Depends(get_session)]
+ReadSessionDep = Annotated[Session, Depends(get_read_session)]
 #: Database ids are 32-bit: bigger numbers are refused with 422, not overflowed.
 StudyId = Annotated[int, Path(ge=1, le=2**31 - 1)]
 TrajId = Annotated[int, Path(ge=1, le=2**31 - 1)]
@@ -39,7 +46,7 @@ def _unauthorised() -> HTTPException:
     return HTTPException(401, "missing bearer token", headers={"WWW-Authenticate": "Bearer"})
 
 
-def require_admin(request: Request, session: SessionDep, creds: Creds) -> None:
+def require_admin(request: Request, session: ReadSessionDep, creds: Creds) -> None:
     if creds is None:
         raise _unauthorised()
     stored = svc.admin_token_hash(session, request.app.state.settings.admin_token)
@@ -47,7 +54,7 @@ def require_admin(request: Request, session: SessionDep, creds: Creds) -> None:
         raise HTTPException(403, "not the experimenter's token")
 
 
-def require_participant(session: SessionDep, creds: Creds) -> Participant:
+def require_participant(session: ReadSessionDep, creds: Creds) -> Participant:
     if creds is None:
         raise _unauthorised()
     p = svc.participant_by_token(session, creds.credentials)
@@ -63,7 +70,7 @@ router = APIRouter(prefix="/api")
 
 
 @router.get("/health", tags=["meta"])
-def health(session: SessionDep) -> dict:
+def health(session: ReadSessionDep) -> dict:
     session.execute(select(1))
     return {"status": "ok"}
 
@@ -84,12 +91,12 @@ def create_study(body: StudyCreate, request: Request, session: SessionDep, _: Ad
 
 
 @router.get("/studies", response_model=list[StudyStatus], tags=["experimenter"])
-def list_studies(session: SessionDep, _: AdminDep):
+def list_studies(session: ReadSessionDep, _: AdminDep):
     return [svc.status(session, s) for s in session.scalars(select(Study).order_by(Study.id)).all()]
 
 
 @router.get("/studies/{study_id}", response_model=StudyStatus, tags=["experimenter"])
-def get_study(study_id: StudyId, session: SessionDep, _: AdminDep):
+def get_study(study_id: StudyId, session: ReadSessionDep, _: AdminDep):
     return svc.status(session, svc.get_study(session, study_id))
 
 
@@ -101,7 +108,7 @@ def start_iteration(study_id: StudyId, session: SessionDep, _: AdminDep):
 
 
 @router.get("/studies/{study_id}/iterations/{k}", tags=["experimenter"])
-def get_iteration(study_id: StudyId, k: IterNo, session: SessionDep, _: AdminDep) -> dict:
+def get_iteration(study_id: StudyId, k: IterNo, session: ReadSessionDep, _: AdminDep) -> dict:
     study = svc.get_study(session, study_id)
     kind = svc.VALIDATION if k == study.settings["iterations"] + 1 else svc.OPTIMIZE
     qs = session.scalars(select(Query).where(Query.study_id == study.id, Query.kind == kind, Query.iteration == k)
@@ -126,12 +133,12 @@ def start_validation(study_id: StudyId, request: Request, session: SessionDep, _
 
 
 @router.get("/studies/{study_id}/summary", tags=["experimenter"])
-def summary(study_id: StudyId, session: SessionDep, _: AdminDep) -> dict:
+def summary(study_id: StudyId, session: ReadSessionDep, _: AdminDep) -> dict:
     return svc.summary(session, svc.get_study(session, study_id))
 
 
 @router.get("/studies/{study_id}/export", tags=["experimenter"])
-def export(study_id: StudyId, session: SessionDep, _: AdminDep, format: Literal["json", "csv"] = Q("json")):
+def export(study_id: StudyId, session: ReadSessionDep, _: AdminDep, format: Literal["json", "csv"] = Q("json")):
     study = svc.get_study(session, study_id)
     votes = svc.export_votes(session, study)
     if format == "json":
@@ -154,7 +161,7 @@ def export(study_id: StudyId, session: SessionDep, _: AdminDep, format: Literal[
 
 
 @router.get("/trajectories/{traj_id}", tags=["experimenter"])
-def get_trajectory(traj_id: TrajId, session: SessionDep, _: AdminDep) -> dict:
+def get_trajectory(traj_id: TrajId, session: ReadSessionDep, _: AdminDep) -> dict:
     row = session.get(TrajRow, traj_id)
     if row is None:
         raise HTTPException(404, f"no trajectory with id {traj_id}")
@@ -170,21 +177,24 @@ def _side(session: Session, traj_id: int) -> dict:
     return {"trajectory_id": row.id, **participant_view(Trajectory.from_bytes(row.data))}
 
 
-def next_payload(session: Session, participant: Participant) -> dict:
+def next_payload(session: Session, read: Session, participant: Participant) -> dict:
+    """The next pair: chosen (and marked shown) in the write ``session``, which is committed
+    at once; the trajectories are then decoded from the ``read`` session, outside the lock."""
     nxt = svc.next_for(session, participant)
+    watch = bool(svc.get_study(session, participant.study_id).settings.get("watch_to_vote", True))
+    session.commit()
     if nxt["status"] != "pair":
         return {"status": nxt["status"], "message": nxt["message"]}
     q = nxt["query"]
     a, b = svc.sides(q)
     return {"status": "pair", "query_id": q.id, "kind": q.kind, "iteration": q.iteration,
             "pair_number": nxt["pair_number"], "pairs_this_round": nxt["pairs_this_round"],
-            "watch_to_vote": bool(participant.study.settings.get("watch_to_vote", True)),
-            "A": _side(session, a), "B": _side(session, b)}
+            "watch_to_vote": watch, "A": _side(read, a), "B": _side(read, b)}
 
 
 @router.get("/me/next", response_model=NextOut, tags=["participant"])
-def me_next(session: SessionDep, me: ParticipantDep):
-    return next_payload(session, me)
+def me_next(session: SessionDep, read: ReadSessionDep, me: ParticipantDep):
+    return next_payload(session, read, me)
 
 
 @router.post("/me/votes", response_model=VoteOut, tags=["participant"])

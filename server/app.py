@@ -54,7 +54,7 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
         if app.state.viewer is not None:
             app.state.viewer.stop()
         worker.shutdown()
-        db.engine.dispose()
+        db.dispose()
 
     app = FastAPI(title="prefnav study server", version="0.1.0", lifespan=lifespan,
                   description="Preference studies for adaptable robot navigation (Choi et al., ICRA 2020).")

@@ -9,15 +9,22 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 
-def make_engine(url: str) -> Engine:
+def make_engine(url: str, immediate: bool = True) -> Engine:
+    """``immediate``: SQLite write transactions take the write lock at BEGIN (see below);
+    the read-only engine leaves BEGIN deferred so that reads never wait on writers."""
     if url.startswith("sqlite"):
         path = url.split("///", 1)[-1]
         if path and path != ":memory:":
             Path(path).parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
+        # SQLite connections are cheap; a pool as large as the request thread pool (40)
+        # keeps concurrent participants from queueing on the pool rather than the database.
+        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30},
+                               pool_size=20, max_overflow=30)
 
         @event.listens_for(engine, "connect")
         def _pragmas(dbapi_conn, _record):  # noqa: ANN001
+            # We issue BEGIN ourselves (below); pysqlite's implicit one is deferred.
+            dbapi_conn.isolation_level = None
             cur = dbapi_conn.cursor()
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute("PRAGMA synchronous=FULL")  # an acknowledged vote survives power loss too
@@ -25,15 +32,48 @@ def make_engine(url: str) -> Engine:
             cur.execute("PRAGMA busy_timeout=30000")
             cur.close()
 
+        if not immediate:
+            @event.listens_for(engine, "begin")
+            def _begin_deferred(conn):  # noqa: ANN001
+                conn.exec_driver_sql("BEGIN")
+
+            return engine
+
+        @event.listens_for(engine, "begin")
+        def _begin_immediate(conn):  # noqa: ANN001
+            # A deferred transaction that reads, then writes, fails at once with "database is
+            # locked" when another connection committed in between (WAL snapshots cannot be
+            # upgraded; the busy timeout does not apply). Taking the write lock at BEGIN makes
+            # concurrent requests queue on the busy timeout instead.
+            conn.exec_driver_sql("BEGIN IMMEDIATE")
+
         return engine
     return create_engine(url, pool_pre_ping=True)
 
 
 class Database:
+    """Write sessions (SQLite: BEGIN IMMEDIATE) and read-only sessions (never block writers)."""
+
     def __init__(self, url: str):
         self.url = url
         self.engine = make_engine(url)
+        self.read_engine = make_engine(url, immediate=False) if url.startswith("sqlite") else self.engine
         self.sessions = sessionmaker(self.engine, expire_on_commit=False)
+        self.read_sessions = sessionmaker(self.read_engine, expire_on_commit=False)
+
+    def dispose(self) -> None:
+        self.engine.dispose()
+        if self.read_engine is not self.engine:
+            self.read_engine.dispose()
+
+    @contextmanager
+    def read_session(self):
+        s: Session = self.read_sessions()
+        try:
+            yield s
+        finally:
+            s.rollback()
+            s.close()
 
     @contextmanager
     def session(self):

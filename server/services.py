@@ -159,7 +159,7 @@ def _open_queries(session: Session, study: Study):
 
 def next_for(session: Session, participant: Participant) -> dict:
     """The participant's next unanswered pair, or a waiting / done status."""
-    study = participant.study
+    study = get_study(session, participant.study_id)  # this session's view, not the caller's
     if study.state == "done":
         return {"status": "done", "message": "Done, thank you! All judgements of this study are in."}
     cond = _open_queries(session, study)

@@ -127,6 +127,8 @@
     const bi = $("btn-iteration"), bv = $("btn-validation");
     bi.disabled = st.next_action !== "start_iteration";
     bi.textContent = st.next_action === "wait_for_render" ? `Iteration ${st.iteration + 1} is rendering…`
+      : st.state === "collecting" ? `Collecting iteration ${st.iteration}…`
+      : st.state === "training" ? `Training on iteration ${st.iteration}…`
       : st.iteration >= st.iterations ? "All iterations done" : `Start iteration ${st.iteration + 1}`;
     bv.disabled = st.next_action !== "start_validation";
     bv.textContent = st.state === "validating" ? "Validation running" : st.state === "done" ? "Validation done" : "Start validation";
