@@ -1,8 +1,9 @@
 """Server speed: vote latency under 50 concurrent participants, and iteration turnaround.
 
 Starts a real uvicorn server on a fresh SQLite file (loopback), then
-1. 50 participants, 4 pairs each (short trajectories so rendering is quick), all voting at
-   once from 50 threads: p50/p99 of POST /api/me/votes;
+1. 50 participants, 4 pairs each (short trajectories so rendering is quick), voting from 50
+   threads: p50/p99 of POST /api/me/votes, once as a burst (all at the same instant, back to
+   back: the worst case) and once paced (random pauses of up to ``--think`` s between votes);
 2. a paper-sized study (5 participants x 2 pairs, N_update 10,000, N_sample 3,500,
    N_forward 50, 10 agents, 500 steps, the shipped policy if present): time from the last
    vote of iteration 1 to iteration 2's 10 pairs being ready (auto-advance), median of repeats.
@@ -66,7 +67,10 @@ def wait(url, sid, pred, timeout=600):
     raise TimeoutError(st)
 
 
-def vote_latency(url: str, participants: int, pairs: int) -> dict:
+def vote_latency(url: str, participants: int, pairs: int, think_s: float = 0.0) -> dict:
+    """``think_s`` 0: a burst (all participants vote at the same instant, back to back);
+    otherwise each participant starts at a random moment and pauses uniformly up to
+    ``think_s`` between votes (real participants watch a pair for over a minute)."""
     body = {"name": "load", "participants": [f"p{i}" for i in range(participants)], "pairs_per_participant": pairs,
             "iterations": 1, "steps": 20, "agents": 3, "auto_advance": True, "controller": "scripted",
             "optimizer": {"n_update": 100, "n_sample": 2 * participants * pairs, "n_forward": 5}}
@@ -88,9 +92,12 @@ def vote_latency(url: str, participants: int, pairs: int) -> dict:
                 errors.append(repr(exc))
 
     def _run(tok):
+        pause = np.random.default_rng(int(tok.encode().hex()[:8], 16)).uniform
         with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {tok}"}, timeout=60) as c:
             barrier.wait()
             for _ in range(pairs):
+                if think_s:
+                    time.sleep(pause(0, think_s))
                 nxt = c.get("/api/me/next").json()
                 if nxt["status"] != "pair":
                     return
@@ -109,7 +116,8 @@ def vote_latency(url: str, participants: int, pairs: int) -> dict:
     if errors:
         raise RuntimeError(f"{len(errors)} participants failed, e.g. {errors[0]}")
     a = np.array(lat)
-    return {"benchmark": "vote_latency", "participants": participants, "votes": len(a),
+    return {"benchmark": "vote_latency", "load": f"paced, pauses up to {think_s} s" if think_s else "burst",
+            "participants": participants, "votes": len(a),
             "p50_ms": round(float(np.percentile(a, 50)), 2), "p99_ms": round(float(np.percentile(a, 99)), 2),
             "max_ms": round(float(a.max()), 2)}
 
@@ -141,6 +149,8 @@ def main() -> None:
     ap.add_argument("--participants", type=int, default=50)
     ap.add_argument("--pairs", type=int, default=4)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--think", type=float, default=2.0, help="longest pause between a participant's votes (paced load)")
+    ap.add_argument("--skip-turnaround", action="store_true")
     ap.add_argument("--controller", default=None, help="policy or scripted (default: policy if the checkpoint exists)")
     args = ap.parse_args()
     from policies.policy import DEFAULT_CHECKPOINT
@@ -150,17 +160,23 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         proc, url = start_server(Path(tmp), controller)
         try:
-            out.append(vote_latency(url, args.participants, args.pairs))
-            print(json.dumps(out[-1]), flush=True)
-            out.append(turnaround(url, controller, args.repeats))
-            print(json.dumps(out[-1]), flush=True)
+            for think in (0.0, args.think):
+                out.append(vote_latency(url, args.participants, args.pairs, think))
+                print(json.dumps(out[-1]), flush=True)
+            if not args.skip_turnaround:
+                out.append(turnaround(url, controller, args.repeats))
+                print(json.dumps(out[-1]), flush=True)
         finally:
             proc.terminate()
             proc.wait(20)
     load = os.getloadavg()[0]
     res = ROOT / "benchmarks" / "results" / "server_load.jsonl"
     res.parent.mkdir(parents=True, exist_ok=True)
-    res.write_text("".join(json.dumps({**o, "loadavg_1m": round(load, 2)}) + "\n" for o in out))
+    measured = {o["benchmark"] for o in out}
+    kept = [line for line in (res.read_text().splitlines() if res.is_file() else [])
+            if line.strip() and json.loads(line)["benchmark"] not in measured]  # e.g. --skip-turnaround
+    res.write_text("".join(line + "\n" for line in kept)
+                   + "".join(json.dumps({**o, "loadavg_1m": round(load, 2)}) + "\n" for o in out))
 
 
 if __name__ == "__main__":

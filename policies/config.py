@@ -30,10 +30,11 @@ class TrainConfig:
 
     gamma: float = 0.99
     tau: float = 0.005  #: target network Polyak factor
-    lr_actor: float = 3e-4
+    lr_actor: float = 1e-4  #: below the critic's: a 3e-4 actor ran ahead of its critic and degraded after ~10k updates
     lr_critic: float = 3e-4
     lr_alpha: float = 3e-4
     init_alpha: float = 0.1
+    min_alpha: float = 0.01  #: entropy-weight floor: without it alpha fell to 0.002, entropy collapsed and stops tripled
     target_entropy: float = -2.0  #: -|A|
     batch_sequences: int = 32  #: sequences per update
     burn_in: int = 8  #: steps replayed only to warm the GRU state
@@ -44,7 +45,8 @@ class TrainConfig:
     grad_clip: float = 10.0
     torch_threads: int = 1  #: 1: the env steps on the other core; OpenMP spin-waits when oversubscribed
 
-    checkpoint_minutes: float = 5.0
+    checkpoint_minutes: float = 1.5  #: often: the best policy can come early (selection picks among snapshots)
+    keep_snapshots: bool = True  #: also keep every checkpoint's policy under snapshots/ (for `prefnav select`)
     log_every_updates: int = 200
     net: NetConfig = field(default_factory=NetConfig)
 

@@ -42,6 +42,10 @@ class SAC:
         self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.lr_alpha)
         self.updates = 0
 
+    def alpha(self) -> torch.Tensor:
+        """The entropy weight in use: the tuned one, floored at ``min_alpha``."""
+        return self.log_alpha.exp().detach().clamp_min(self.cfg.min_alpha)
+
     def _zeros(self, batch: int) -> torch.Tensor:
         return torch.zeros(1, batch, self.cfg.net.gru_hidden)
 
@@ -51,7 +55,7 @@ class SAC:
         b = cfg.burn_in
         obs, w, act, rew = (torch.as_tensor(x) for x in (obs, w, act, rew))
         B = obs.shape[0]
-        alpha = self.log_alpha.exp().detach()
+        alpha = self.alpha()
         with torch.no_grad():
             # Burn-in warms the GRU state; the target critics start from their online twin's
             # state (they differ by a slow Polyak average), which saves two recurrent passes.

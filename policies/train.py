@@ -149,6 +149,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
                 "updates": counters["updates"], "env_steps": counters["env_steps"],
                 "train_wall_s": round(counters["wall_s"], 1), "fixed_params": cfg.fixed_params}
         Policy(sac.actor, cfg.net, meta).save(out / "policy.pt")
+        if cfg.keep_snapshots:
+            (out / "snapshots").mkdir(exist_ok=True)
+            Policy(sac.actor, cfg.net, meta).save(out / "snapshots" / f"policy_{counters['updates']:06d}.pt")
         torch.save({"config": cfg.to_dict(), "sac": sac.state_dict(), "counters": dict(counters)}, state_path)
         mf.flush()
         _learning_curve(metrics_path, out / "learning_curve.png")

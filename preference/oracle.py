@@ -43,8 +43,12 @@ FEATURES = ("speed", "cruise", "turning", "social", "stops")
 """Names of :func:`trajectory_features`, in order."""
 
 
-def trajectory_features(traj: Trajectory) -> dict[str, float]:
+def series_features(v, omega, t_social, stopped) -> dict[str, float]:
     """The features a synthetic participant's utility reads, averaged over agents and steps.
+
+    From per-step series (any shape, e.g. ``(T, N)``): linear velocity ``v``, angular velocity
+    ``omega``, ``t_social`` (s) and ``stopped`` (emergency stop or collision). The same numbers
+    a participant sees (SPEC §9 overlays), so bots voting over HTTP use this too.
 
     - ``speed``: mean ``|v|`` (m/s), slow-downs and waits included;
     - ``cruise``: the 90th percentile of ``|v|`` (m/s): the pace it goes at when it goes
@@ -54,13 +58,19 @@ def trajectory_features(traj: Trajectory) -> dict[str, float]:
       [-1, 0]; 0 means it never came within 4 s of another agent (it keeps its distance);
     - ``stops``: fraction of agent-steps with an emergency stop or a collision.
     """
+    speed = np.abs(np.asarray(v, dtype=np.float64))
     return {
-        "speed": float(np.abs(traj.v).mean()),
-        "cruise": float(np.percentile(np.abs(traj.v), 90)),
-        "turning": float(np.abs(traj.omega).mean()),
-        "social": float(social_time_score(traj.t_social).mean()),
-        "stops": float((traj.stop | traj.collision).mean()),
+        "speed": float(speed.mean()),
+        "cruise": float(np.percentile(speed, 90)),
+        "turning": float(np.abs(np.asarray(omega, dtype=np.float64)).mean()),
+        "social": float(social_time_score(np.asarray(t_social, dtype=np.float64)).mean()),
+        "stops": float(np.asarray(stopped, dtype=bool).mean()),
     }
+
+
+def trajectory_features(traj: Trajectory) -> dict[str, float]:
+    """:func:`series_features` of a recorded trajectory."""
+    return series_features(traj.v, traj.omega, traj.t_social, traj.stop | traj.collision)
 
 
 def _prefer(u_a: float, u_b: float, rng: np.random.Generator | None, temperature: float) -> bool:
@@ -143,7 +153,10 @@ class SyntheticParticipant:
 
     def utility_of(self, traj: Trajectory) -> float:
         """The hidden utility of one trajectory."""
-        f = trajectory_features(traj)
+        return self.utility_of_features(trajectory_features(traj))
+
+    def utility_of_features(self, f: dict[str, float]) -> float:
+        """The hidden utility of :func:`series_features`."""
         x = f[self.speed_feature]
         if self.speed_target is None:
             speed = self.speed_weight * x

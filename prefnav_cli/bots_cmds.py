@@ -6,18 +6,10 @@ Each bot holds one participant token and a hidden utility of what it sees, compu
 are Bradley-Terry draws (:func:`preference.synthetic.choose`) at temperature ``--noise`` in
 utility units (0: always the better side).
 
-Utilities (per side, from the means over robots and steps):
-
-- ``speedy``: faster is better: ``u = speed / 0.05`` (1 unit per 0.05 m/s).
-- ``cautious``: slow, far from the others, never stopping: ``u = -closeness / 0.02 - stops / 0.01
-  - speed / 0.1``.
-- ``cafe``: what the paper's participants asked for: close to a relaxed walking pace
-  (:data:`CAFE_SPEED` m/s on average), few direction changes, keeping distance, few stops:
-  ``u = -|speed - CAFE_SPEED| / 0.1 - turning / 0.3 - closeness / 0.03 - stops / 0.02``.
-
-with ``speed`` the mean linear velocity (m/s), ``turning`` the mean |Δω|/Δt (rad/s², how
-jerky the steering is), ``closeness`` the mean ``max(0, 1 - t_social / 4)`` (the negated
-r_socialTimeScore) and ``stops`` the fraction of robot-steps with a stop or collision.
+Utilities: the synthetic participants of the preference package
+(:data:`preference.oracle.PARTICIPANTS`: ``speedy``, ``cautious``, ``cafe``), applied to
+:func:`preference.oracle.series_features` of the overlay series, the same features the oracle
+experiments' synthetic participants read from whole trajectories.
 
 Tokens: the API shows participant tokens only once, in the answer to ``POST /api/studies``;
 pass that JSON (or the dashboard's "Download links" file) with ``--links FILE``, or the tokens
@@ -36,47 +28,26 @@ from typing import Callable, Optional
 import numpy as np
 import typer
 
+from preference.oracle import PARTICIPANTS, SyntheticParticipant, series_features
+from preference.synthetic import choose as bt_choose
+
 app = typer.Typer()
 
-CAFE_SPEED = 0.75  #: m/s mean speed the `cafe` bots like (a relaxed indoor walking pace, stops included)
+UTILITIES = tuple(PARTICIPANTS)
 
 
 def features(side: dict) -> dict[str, float]:
-    """Means over robots and steps of one side of a ``/api/me/next`` pair."""
+    """:func:`series_features` of one side of a ``/api/me/next`` pair (its overlay series)."""
     ov = side["overlay"]
-    dt = float(side.get("dt", 0.15))
-    v = np.asarray(ov["v"], dtype=np.float64)
-    omega = np.asarray(ov["omega"], dtype=np.float64)
-    t_social = np.asarray(ov["t_social"], dtype=np.float64)
-    r_stop = np.asarray(ov["r_stop"], dtype=np.float64)
-    turning = float(np.abs(np.diff(omega, axis=0)).mean() / dt) if len(omega) > 1 else 0.0
-    return {"speed": float(v.mean()), "turning": turning,
-            "closeness": float(np.maximum(0.0, 1.0 - t_social / 4.0).mean()), "stops": float((r_stop < 0).mean())}
-
-
-def speedy(f: dict) -> float:
-    return f["speed"] / 0.05
-
-
-def cautious(f: dict) -> float:
-    return -f["closeness"] / 0.02 - f["stops"] / 0.01 - f["speed"] / 0.1
-
-
-def cafe(f: dict) -> float:
-    return -abs(f["speed"] - CAFE_SPEED) / 0.1 - f["turning"] / 0.3 - f["closeness"] / 0.03 - f["stops"] / 0.02
-
-
-UTILITIES: dict[str, Callable[[dict], float]] = {"speedy": speedy, "cautious": cautious, "cafe": cafe}
+    return series_features(ov["v"], ov["omega"], ov["t_social"], np.asarray(ov["r_stop"]) < 0)
 
 
 def utility_of(side: dict, name: str) -> float:
-    return UTILITIES[name](features(side))
+    return SyntheticParticipant.named(name).utility_of_features(features(side))
 
 
 def choose(pair: dict, name: str, noise: float, rng: np.random.Generator) -> str:
     """'A' or 'B' for a ``/api/me/next`` pair (Bradley-Terry at temperature ``noise``)."""
-    from preference.synthetic import choose as bt_choose
-
     ua, ub = utility_of(pair["A"], name), utility_of(pair["B"], name)
     return "A" if bool(bt_choose(ua, ub, rng, temperature=noise)) else "B"
 

@@ -59,4 +59,25 @@ def evaluate(
     bar.close()
     write_report(ev, out, title=pol.name)
     typer.echo((out / "evaluation.md").read_text())
-    typer.echo(f"policy beats scripted in {wins(ev)} of 9 cells per environment")
+    typer.echo("policy beats scripted in " + ", ".join(f"{env} {n}/9" for env, n in wins(ev).items()) + " cells")
+
+
+@app.command("select")
+def select_checkpoint(
+    checkpoints: list[Path] = typer.Argument(..., help="Policy checkpoints (snapshots of one run)."),
+    out: Path = typer.Option(..., "--out", help="Where to copy the best one (e.g. policies/checkpoints/adaptable.pt)."),
+):
+    """Pick the best checkpoint by its score on held-out validation layouts (never the evaluation ones)."""
+    import json
+    import shutil
+
+    from policies.select import select
+
+    missing = [str(p) for p in checkpoints if not p.is_file()]
+    if missing:
+        raise typer.BadParameter(f"no such file: {', '.join(missing)}", param_hint="CHECKPOINTS")
+    best, rows = select(checkpoints, progress=lambda r: typer.echo(json.dumps(r)))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(best, out)
+    (out.parent / (out.stem + "_selection.json")).write_text(json.dumps({"chosen": str(best), "candidates": rows}, indent=1))
+    typer.echo(f"best: {best} -> {out}")

@@ -40,7 +40,7 @@ def serve(
     source = "PREFNAV_ADMIN_TOKEN" if settings.admin_token else (
         "printed above (first start)" if app_.state.admin_token_generated else "generated at first start (only its hash is stored; set PREFNAV_ADMIN_TOKEN to replace it)")
     typer.echo(f"prefnav: API on {settings.base_url}/api (docs {settings.base_url}/docs); admin token: {source}; "
-               f"database {settings.url}")
+               f"database {_safe_url(settings.url)}")
     uvicorn.run(app_, host=settings.host, port=settings.port, log_level="info")
 
 
@@ -93,3 +93,11 @@ def study_create(
 
 
 app.add_typer(study_app, name="study")
+
+
+def _safe_url(url: str) -> str:
+    """The database URL without its password (it goes to logs)."""
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
+

@@ -1,6 +1,7 @@
 """Engine and sessions. SQLite gets WAL, full fsync and foreign keys on every connection."""
 from __future__ import annotations
 
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -39,14 +40,39 @@ def make_engine(url: str, immediate: bool = True) -> Engine:
 
             return engine
 
+        # Writers of this process queue on a Python lock before BEGIN IMMEDIATE. SQLite's own
+        # busy handler polls with sleeps of up to 100 ms, so under a burst of concurrent votes an
+        # unlucky request waited seconds while the database sat idle; a lock hands over at once.
+        # (Other processes still meet the busy timeout.)
+        writer = threading.Lock()
+        HELD = "prefnav_write_lock"
+
+        def _release(info) -> None:  # noqa: ANN001
+            if info.pop(HELD, False):
+                writer.release()
+
         @event.listens_for(engine, "begin")
         def _begin_immediate(conn):  # noqa: ANN001
             # A deferred transaction that reads, then writes, fails at once with "database is
             # locked" when another connection committed in between (WAL snapshots cannot be
             # upgraded; the busy timeout does not apply). Taking the write lock at BEGIN makes
-            # concurrent requests queue on the busy timeout instead.
-            conn.exec_driver_sql("BEGIN IMMEDIATE")
+            # concurrent requests queue instead.
+            if not writer.acquire(timeout=30):
+                raise TimeoutError("database write lock not acquired in 30 s")
+            conn.info[HELD] = True
+            try:
+                conn.exec_driver_sql("BEGIN IMMEDIATE")
+            except BaseException:
+                _release(conn.info)
+                raise
 
+        # Released as the transaction ends (the COMMIT itself then overlaps the next writer's
+        # BEGIN by a few milliseconds, which the busy timeout covers), and, as a safety net,
+        # whenever a connection goes back to the pool.
+        event.listen(engine, "commit", lambda conn: _release(conn.info))
+        event.listen(engine, "rollback", lambda conn: _release(conn.info))
+        event.listen(engine, "checkin", lambda _dbapi, record: _release(record.info))
+        engine.write_lock = writer  # tests look at it
         return engine
     return create_engine(url, pool_pre_ping=True)
 

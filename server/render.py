@@ -1,6 +1,7 @@
 """Rendering trajectories for queries: the shipped policy (or the scripted controller) in the study layout."""
 from __future__ import annotations
 
+import logging
 import threading
 from functools import lru_cache
 
@@ -9,6 +10,8 @@ import numpy as np
 from sim.bank import World
 from sim.rollout import rollout
 from sim.trajectory import Trajectory, overlay_series
+
+log = logging.getLogger("prefnav.render")
 
 LAYOUT_SEED = 0  #: the study's cafe is always ``cafe`` seed 0; queries vary the env seed
 
@@ -36,9 +39,18 @@ class Renderer:
 
                     self._controller = ScriptedController()
                 else:
-                    from policies import load_policy
+                    from policies import DEFAULT_CHECKPOINT, load_policy
 
-                    self._controller = load_policy(self.policy_path)
+                    path = self.policy_path or DEFAULT_CHECKPOINT
+                    if self.policy_path is None and not path.is_file():
+                        # A checkout without the trained policy still runs studies.
+                        from sim.scripted import ScriptedController
+
+                        log.warning("no policy checkpoint at %s: rendering with the scripted controller", path)
+                        self.kind = "scripted"
+                        self._controller = ScriptedController()
+                    else:
+                        self._controller = load_policy(path)
             return self._controller
 
     def render_pair(self, layout: str, w1, w2, n_agents: int, steps: int, env_seed: int) -> tuple[Trajectory, Trajectory]:

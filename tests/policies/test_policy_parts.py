@@ -110,3 +110,13 @@ def test_critic_q_depends_on_the_action():
     a1, a2 = torch.zeros(1, 3, 2), torch.ones(1, 3, 2)
     assert not torch.allclose(q.q(feat, a1), q.q(feat, a2))
     assert math.isfinite(float(q.q(feat, a1).detach().sum()))
+
+
+def test_entropy_weight_never_falls_below_its_floor():
+    sac = SAC(TrainConfig(net=SMALL, min_alpha=0.05))
+    with torch.no_grad():
+        sac.log_alpha.fill_(math.log(1e-4))
+    assert float(sac.alpha()) == pytest.approx(0.05)
+    with torch.no_grad():
+        sac.log_alpha.fill_(math.log(0.3))
+    assert float(sac.alpha()) == pytest.approx(0.3)

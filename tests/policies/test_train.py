@@ -22,6 +22,8 @@ def test_tiny_training_run_writes_metrics_checkpoints_and_resumes(tmp_path):
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert len(rows) >= 2 and all(r["episode_return"] for r in rows)
     assert (out / "learning_curve.png").stat().st_size > 1000
+    snaps = sorted((out / "snapshots").glob("policy_*.pt"))
+    assert snaps and load_policy(snaps[-1]).meta["updates"] == pol.meta["updates"]
     first = torch.load(out / "train_state.pt", weights_only=False)["counters"]
 
     train(TrainConfig(**TINY), out, minutes=0.08, resume=True, progress=False)

@@ -1,0 +1,49 @@
+"""Checkpoint selection on held-out validation layouts.
+
+Training is not monotone (the return of a multi-agent SAC run can fall as all agents grow
+bolder together), so the shipped checkpoint is the best of the run's snapshots by its score
+on validation layouts: procedural maze and room seeds 90001-90004. The training pool uses seeds
+``1000 * cfg.seed + i`` (outside that range for every seed but 90), and the evaluation layouts
+(structured, unstructured, mixed, cafe) stay untouched by the choice.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sim import params as P
+from sim.bank import World
+from sim.layout import make_layout
+from sim.rollout import rollout
+from sim.trajectory import summary
+
+VALIDATION_LAYOUTS = (("maze", 90_001), ("room", 90_002), ("maze", 90_003), ("room", 90_004))
+VALIDATION_SEED = 4242
+
+
+def validation_score(policy, n_agents: int = 5, steps: int = 500) -> dict:
+    """Mean score and collisions per agent over the 9 baselines on the validation layouts."""
+    W = np.stack(list(P.BASELINES.values()))
+    scores, coll = [], []
+    for name, seed in VALIDATION_LAYOUTS:
+        world = World.build(make_layout(name, seed))
+        for s in (summary(t) for t in rollout(world, policy, W, n_agents=n_agents, steps=steps, seed=VALIDATION_SEED)):
+            scores.append(s["score"])
+            coll.append(s["collisions_per_agent"])
+    return {"score": float(np.mean(scores)), "collisions_per_agent": float(np.mean(coll))}
+
+
+def select(paths: list[Path], progress=None) -> tuple[Path, list[dict]]:
+    """Score every checkpoint; return the best (highest mean validation score) and the table."""
+    from policies.policy import load_policy
+
+    rows = []
+    for p in paths:
+        pol = load_policy(p)
+        row = {"checkpoint": str(p), "updates": pol.meta.get("updates"), **validation_score(pol)}
+        rows.append(row)
+        if progress:
+            progress(row)
+    best = max(rows, key=lambda r: r["score"])
+    return Path(best["checkpoint"]), rows
