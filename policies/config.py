@@ -43,6 +43,7 @@ class TrainConfig:
     warmup_steps: int = 150  #: env steps with uniform random actions before learning
     updates_per_step: float = 0.5  #: gradient updates per batched env step (E*N transitions)
     grad_clip: float = 10.0
+    actor_average: float = 0.999  #: Polyak factor of the averaged actor that snapshots also keep (0: none)
     torch_threads: int = 1  #: 1: the env steps on the other core; OpenMP spin-waits when oversubscribed
 
     checkpoint_minutes: float = 1.5  #: often: the best policy can come early (selection picks among snapshots)

@@ -36,6 +36,11 @@ class SAC:
         self.q1_t, self.q2_t = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
         for p in list(self.q1_t.parameters()) + list(self.q2_t.parameters()):
             p.requires_grad_(False)
+        # A slow average of the actor's weights: the acting policy swings from one update to the
+        # next (all agents adapt to each other at once); its average is the steadier driver.
+        self.actor_avg = copy.deepcopy(self.actor)
+        for p in self.actor_avg.parameters():
+            p.requires_grad_(False)
         self.log_alpha = torch.tensor(float(torch.tensor(cfg.init_alpha).log()), requires_grad=True)
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor)
         self.opt_critic = torch.optim.Adam(list(self.q1.parameters()) + list(self.q2.parameters()), lr=cfg.lr_critic)
@@ -96,13 +101,16 @@ class SAC:
             for net, tgt in ((self.q1, self.q1_t), (self.q2, self.q2_t)):
                 for p, pt in zip(net.parameters(), tgt.parameters()):
                     pt.mul_(1.0 - cfg.tau).add_(p, alpha=cfg.tau)
+            if cfg.actor_average:
+                for p, pa in zip(self.actor.parameters(), self.actor_avg.parameters()):
+                    pa.lerp_(p, 1.0 - cfg.actor_average)
         self.updates += 1
         return {"loss_q": float(loss_q.detach()), "loss_pi": float(loss_pi.detach()), "alpha": float(alpha),
                 "q": float(q1.detach().mean()), "entropy": float(-logp.detach().mean())}
 
     def state_dict(self) -> dict:
         return {
-            "actor": self.actor.state_dict(), "q1": self.q1.state_dict(), "q2": self.q2.state_dict(),
+            "actor": self.actor.state_dict(), "actor_avg": self.actor_avg.state_dict(), "q1": self.q1.state_dict(), "q2": self.q2.state_dict(),
             "q1_t": self.q1_t.state_dict(), "q2_t": self.q2_t.state_dict(), "log_alpha": self.log_alpha.detach(),
             "opt_actor": self.opt_actor.state_dict(), "opt_critic": self.opt_critic.state_dict(),
             "opt_alpha": self.opt_alpha.state_dict(), "updates": self.updates,
@@ -111,6 +119,7 @@ class SAC:
     def load_state_dict(self, d: dict) -> None:
         for k in ("actor", "q1", "q2", "q1_t", "q2_t"):
             getattr(self, k).load_state_dict(d[k])
+        self.actor_avg.load_state_dict(d.get("actor_avg", d["actor"]))
         with torch.no_grad():
             self.log_alpha.copy_(d["log_alpha"])
         self.opt_actor.load_state_dict(d["opt_actor"])

@@ -34,16 +34,34 @@ def validation_score(policy, n_agents: int = 5, steps: int = 500) -> dict:
     return {"score": float(np.mean(scores)), "collisions_per_agent": float(np.mean(coll))}
 
 
-def select(paths: list[Path], progress=None) -> tuple[Path, list[dict]]:
-    """Score every checkpoint; return the best (highest mean validation score) and the table."""
+def _score(path: Path) -> dict:
+    import torch
+
     from policies.policy import load_policy
 
-    rows = []
-    for p in paths:
-        pol = load_policy(p)
-        row = {"checkpoint": str(p), "updates": pol.meta.get("updates"), **validation_score(pol)}
-        rows.append(row)
-        if progress:
-            progress(row)
+    torch.set_num_threads(1)  # one process per core
+
+    pol = load_policy(path)
+    return {"checkpoint": str(path), "updates": pol.meta.get("updates"),
+            "averaged": bool(pol.meta.get("averaged")), **validation_score(pol)}
+
+
+def select(paths: list[Path], progress=None, jobs: int = 1) -> tuple[Path, list[dict]]:
+    """Score every checkpoint (``jobs`` processes); return the best (highest mean validation score) and the table."""
+    if jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(jobs) as pool:
+            rows = []
+            for row in pool.map(_score, paths):
+                rows.append(row)
+                if progress:
+                    progress(row)
+    else:
+        rows = []
+        for p in paths:
+            rows.append(_score(p))
+            if progress:
+                progress(rows[-1])
     best = max(rows, key=lambda r: r["score"])
     return Path(best["checkpoint"]), rows

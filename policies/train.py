@@ -151,7 +151,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
         Policy(sac.actor, cfg.net, meta).save(out / "policy.pt")
         if cfg.keep_snapshots:
             (out / "snapshots").mkdir(exist_ok=True)
-            Policy(sac.actor, cfg.net, meta).save(out / "snapshots" / f"policy_{counters['updates']:06d}.pt")
+            stem = out / "snapshots" / f"policy_{counters['updates']:06d}"
+            Policy(sac.actor, cfg.net, meta).save(stem.with_suffix(".pt"))
+            if cfg.actor_average:
+                Policy(sac.actor_avg, cfg.net, {**meta, "averaged": cfg.actor_average}).save(
+                    stem.with_name(stem.name + "_avg.pt"))
         torch.save({"config": cfg.to_dict(), "sac": sac.state_dict(), "counters": dict(counters)}, state_path)
         mf.flush()
         _learning_curve(metrics_path, out / "learning_curve.png")

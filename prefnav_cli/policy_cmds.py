@@ -66,6 +66,7 @@ def evaluate(
 def select_checkpoint(
     checkpoints: list[Path] = typer.Argument(..., help="Policy checkpoints (snapshots of one run)."),
     out: Path = typer.Option(..., "--out", help="Where to copy the best one (e.g. policies/checkpoints/adaptable.pt)."),
+    jobs: int = typer.Option(1, "--jobs", min=1, help="Processes scoring checkpoints in parallel."),
 ):
     """Pick the best checkpoint by its score on held-out validation layouts (never the evaluation ones)."""
     import json
@@ -76,7 +77,7 @@ def select_checkpoint(
     missing = [str(p) for p in checkpoints if not p.is_file()]
     if missing:
         raise typer.BadParameter(f"no such file: {', '.join(missing)}", param_hint="CHECKPOINTS")
-    best, rows = select(checkpoints, progress=lambda r: typer.echo(json.dumps(r)))
+    best, rows = select(checkpoints, progress=lambda r: typer.echo(json.dumps(r)), jobs=jobs)
     out.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(best, out)
     (out.parent / (out.stem + "_selection.json")).write_text(json.dumps({"chosen": str(best), "candidates": rows}, indent=1))

@@ -42,6 +42,12 @@ from sim.bank import World
 from sim.geometry import squares_overlap, squares_overlap_cs
 from sim.world import CELL, MAX_RANGE, N_ANGLES, N_BINS, ROBOT_HALF
 
+try:  # the clip ufunc itself: np.clip's result, without its Python-level argument handling
+    from numpy._core.umath import clip as _clip
+except ImportError:  # pragma: no cover - numpy < 2
+    _clip = np.clip
+_nonzero = np.ndarray.nonzero  #: ``np.nonzero`` of an array, without the dispatch overhead
+
 DT = 0.15  #: seconds per step (SPEC §2)
 V_MIN = -0.2  #: reverse speed limit (m/s)
 DECEL = 2.0  #: slowing down (m/s^2)
@@ -55,6 +61,7 @@ OBS_DIM = 26
 SCAN_NOISE, SCALE_NOISE, PHI_NOISE = 0.05, 0.05, 0.1
 MAX_GOALS = 512  #: goal sequence length per agent and episode
 AGENT_RAYS = 12  #: rays per nearby agent for the dynamic part of the scan
+_RAY_OFFSETS = np.linspace(-1.0, 1.0, AGENT_RAYS)
 SPAWN_SEPARATION = 1.0
 SPAWN_JITTER = 0.03  #: uniform jitter (m) of a spawn around its cell centre, per axis
 #: min clearance of a spawn cell: the square's half-diagonal (any heading) plus the jitter
@@ -63,9 +70,17 @@ SCAN_EXACT_SPREAD = 0.3  #: table cells disagreeing by more (m) -> the exact bin
 BIN_CENTERS = np.deg2rad(-180.0 + 20.0 * (np.arange(N_BINS) + 0.5))
 _BIN_COS, _BIN_SIN = np.cos(BIN_CENTERS), np.sin(BIN_CENTERS)
 _BIN_START = (20 * np.arange(N_BINS) + 180) % 360  #: first ray of each bin relative to the heading (deg)
+#: scan table corners of a bilinear lookup: x steps (times ny * N_ANGLES) and y offsets
+_CORNER_X = np.array([0, 1, 0, 1]).reshape(4, 1, 1, 1)
+_CORNER_Y = np.array([0, 0, 1, 1]).reshape(4, 1, 1, 1) * N_ANGLES
 
 #: t_social sweep times: 0.1 s steps up to the stop threshold, 0.2 s beyond (s)
 SOCIAL_TAUS = np.concatenate([np.arange(1, 11) * 0.1, 1.0 + np.arange(1, 16) * 0.2])
+#: obstacle TTC sweep times (s): the first of SOCIAL_TAUS (the sweeps share one arc)
+_OBSTACLE_TAUS = np.arange(1, int(round(STOP_TTC / TTC_STEP)) + 1) * TTC_STEP
+assert np.array_equal(_OBSTACLE_TAUS, SOCIAL_TAUS[: len(_OBSTACLE_TAUS)])
+
+_SIGNS = np.array([-1.0, 1.0]).reshape(2, 1, 1, 1)
 
 REWARD_PARTS = ("base", "waypointDist", "waypoint", "stop", "social")
 
@@ -93,7 +108,7 @@ class StepOutput:
 
 def command_to_velocity(action: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Action in [-1, 1]^2 -> desired (v in [-0.2, w_maxV], omega in [-w_maxW, w_maxW])."""
-    a = np.clip(action, -1.0, 1.0)
+    a = _clip(action, -1.0, 1.0)
     v = V_MIN + (a[..., 0] + 1.0) * 0.5 * (w[..., P.MAX_V] - V_MIN)
     om = a[..., 1] * w[..., P.MAX_W]
     return v, om
@@ -101,14 +116,31 @@ def command_to_velocity(action: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, 
 
 def arc_poses(v: np.ndarray, om: np.ndarray, taus: np.ndarray):
     """Poses relative to the start after moving on (v, omega) for times ``taus``: ``(..., T)``."""
+    v, om = np.asarray(v, dtype=np.float64), np.asarray(om, dtype=np.float64)
+    x, y, th = _arc(v, om, taus)[:3]
+    return x, y, th
+
+
+def _arc(v: np.ndarray, om: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    """:func:`arc_poses` plus ``cos(th)``, ``sin(th)`` of its headings, stacked:
+    ``(5, ..., T)`` = ``x, y, th, c, s``."""
     v, om = v[..., None], om[..., None]
-    th = om * taus
+    out = np.empty((5,) + np.broadcast_shapes(v.shape, om.shape, np.shape(taus)))
+    x, y, th, c, s = out
+    np.multiply(om, taus, out=th)
+    np.cos(th, out=c)
+    np.sin(th, out=s)
     small = np.abs(om) < 1e-6
+    if not small.any():  # the usual case: no straight-line branch (same values as below)
+        r = v / om
+        np.multiply(r, s, out=x)
+        np.multiply(r, 1.0 - c, out=y)
+        return out
     safe = np.where(small, 1.0, om)
     r = v / safe
-    x = np.where(small, v * taus, r * np.sin(th))
-    y = np.where(small, 0.5 * v * om * taus**2, r * (1.0 - np.cos(th)))
-    return x, y, th
+    x[...] = np.where(small, v * taus, r * s)
+    y[...] = np.where(small, 0.5 * v * om * taus**2, r * (1.0 - c))
+    return out
 
 
 class NavEnv:
@@ -223,42 +255,79 @@ class NavEnv:
         E, N, w = self.E, self.N, self.w
         action = np.asarray(action, dtype=np.float64).reshape(E, N, 2)
         v_cmd, om_cmd = command_to_velocity(action, w)
+        old_pos, old_th = self.pos, self.theta  # replaced (never written in place) below
+        cos_th, sin_th = np.cos(old_th), np.sin(old_th)
+        # Pairwise offsets of the current poses, shared by t_social and the turn test.
+        d, dist2 = _pair_offsets(old_pos)
 
-        ttc_obstacle = self._ttc_obstacles(v_cmd, om_cmd)
-        t_social = self._ttc_agents(v_cmd, om_cmd)
+        # The commanded arc once: the obstacle sweep uses its first taus (the same times).
+        ego = _arc(v_cmd, om_cmd, SOCIAL_TAUS)
+        ttc_obstacle = self._ttc_obstacles(v_cmd, om_cmd, ego)
+        t_social = self._ttc_agents(v_cmd, om_cmd, d, dist2, cos_th, sin_th, ego)
         stop = (ttc_obstacle < STOP_TTC) | (t_social < STOP_TTC)
 
         # Velocity limits: angular at +-w_accW; linear up at w_accV, down at DECEL.
         dv_up, dv_dn = w[..., P.ACC_V] * DT, DECEL * DT
         v_new = np.where(v_cmd > self.v, np.minimum(v_cmd, self.v + dv_up), np.maximum(v_cmd, self.v - dv_dn))
         dom = w[..., P.ACC_W] * DT
-        om_new = np.clip(om_cmd, self.om - dom, self.om + dom)
+        om_new = _clip(om_cmd, self.om - dom, self.om + dom)
         # A turn that would swing a corner into something fires the emergency stop as well and
         # is held: the robot halts (v = omega = 0) instead of touching. Backing out straight is
         # always possible, so this never traps a robot.
-        blocked = self._turn_blocked(_wrap(self.theta + om_new * DT))
-        om_new = np.where(blocked, 0.0, om_new)
-        stop |= blocked
-        v_new = np.where(stop, 0.0, v_new)
-
-        old_pos, old_th = self.pos.copy(), self.theta.copy()
-        mid = old_th + 0.5 * om_new * DT
-        new_pos = old_pos + (v_new * DT)[..., None] * np.stack([np.cos(mid), np.sin(mid)], axis=-1)
+        clearance = self._static_clearance(old_pos)
         new_th = _wrap(old_th + om_new * DT)
-        collision = self._resolve_collisions(old_pos, old_th, new_pos, new_th, v_new)
-        v_new = np.where(collision, 0.0, v_new)
+        # Unless a turn is held, the robots move with these velocities: the exact static tests
+        # of the turns (current position, new heading) and of the moves (new pose) run as one
+        # batch; a held turn redoes its robot's move test below.
+        v_move = np.where(stop, 0.0, v_new)
+        mid = old_th + 0.5 * om_new * DT
+        new_pos = old_pos + (v_move * DT)[..., None] * _stack_last([np.cos(mid), np.sin(mid)])
+        turning = np.abs(_wrap(new_th - old_th)) > 1e-12
+        near = turning & (clearance < ROBOT_HALF * math.sqrt(2) + 0.02)
+        cand = clearance < np.abs(v_move) * DT + ROBOT_HALF * math.sqrt(2) + 1e-3
+        blocked = np.zeros((E, N), bool)
+        static_hit = np.zeros((E, N), bool)  # the new pose touches a segment
+        e_t, i_t = _nonzero(near)
+        e_m, i_m = _nonzero(cand)
+        if len(e_t) + len(e_m):
+            hit = self._overlaps_static(np.concatenate([e_t, e_m]),
+                                        np.concatenate([old_pos[e_t, i_t], new_pos[e_m, i_m]]),
+                                        np.concatenate([new_th[e_t, i_t], new_th[e_m, i_m]]))
+            blocked[e_t, i_t] = hit[: len(e_t)]
+            static_hit[e_m, i_m] = hit[len(e_t):]
+        blocked |= self._turn_blocked_by_robots(new_th, turning, d, dist2)
+        if blocked.any():
+            om_new = np.where(blocked, 0.0, om_new)
+            new_th = _wrap(old_th + om_new * DT)
+            stop |= blocked
+            v_move = np.where(stop, 0.0, v_new)
+            mid = old_th + 0.5 * om_new * DT
+            new_pos = old_pos + (v_move * DT)[..., None] * _stack_last([np.cos(mid), np.sin(mid)])
+            cand = clearance < np.abs(v_move) * DT + ROBOT_HALF * math.sqrt(2) + 1e-3
+            static_hit &= ~blocked
+            e, i = _nonzero(cand & blocked)
+            if len(e):
+                static_hit[e, i] = self._overlaps_static(e, new_pos[e, i], new_th[e, i])
+        v_new = v_move
+        collision, d_new, dist2_new = self._resolve_collisions(old_pos, old_th, new_pos, new_th, static_hit)
+        if collision.any():
+            v_new = np.where(collision, 0.0, v_new)
         self.pos, self.theta = new_pos, new_th
         self.v, self.om = v_new, om_new
 
         # Waypoints and the distance reward.
-        d = self._waypoint_distance()
-        delta = d - self.prev_d
+        wp_xy = self._waypoint_xy()
+        d_wp = _norm(wp_xy - new_pos)
+        delta = d_wp - self.prev_d
         r_wd = -np.sign(delta) * np.sqrt(np.abs(delta) / DT / w[..., P.MAX_V])
-        reached = d < WAYPOINT_RADIUS
-        self._advance_waypoints(reached)
-        self._refresh_distance()
+        reached = d_wp < WAYPOINT_RADIUS
+        if reached.any():
+            self._advance_waypoints(reached)
+            wp_xy = self._waypoint_xy()
+            d_wp = _norm(wp_xy - new_pos)
+        self.prev_d = d_wp
 
-        self.clean_scan = self._scan()
+        self.clean_scan = self._scan(pair=(d_new, dist2_new))
         parts = {
             "base": np.full((E, N), R_BASE),
             "waypointDist": r_wd,
@@ -268,7 +337,7 @@ class NavEnv:
         }
         reward = parts["base"] + 0.1 * parts["waypointDist"] + parts["waypoint"] + parts["stop"] + parts["social"]
         dpos = new_pos - old_pos
-        obs = self._observe(dpos, _wrap(new_th - old_th), old_th)
+        obs = self._observe(dpos, _wrap(new_th - old_th), old_th, cs=(cos_th, sin_th), wp_xy=wp_xy)
 
         self.t += 1
         truncated = self.t >= self.T
@@ -284,89 +353,99 @@ class NavEnv:
 
     # ------------------------------------------------------------------ pieces
 
-    def _ttc_obstacles(self, v: np.ndarray, om: np.ndarray) -> np.ndarray:
+    def _ttc_obstacles(self, v: np.ndarray, om: np.ndarray, ego=None) -> np.ndarray:
         """First time (s) the commanded sweep puts a scan point inside the square; inf if none.
 
         Only scan points within reach are swept: in STOP_TTC the centre moves at most |v| STOP_TTC
         and the square reaches its half-diagonal further.
         """
-        out = np.full((self.E, self.N), np.inf)
-        taus = np.arange(1, int(round(STOP_TTC / TTC_STEP)) + 1) * TTC_STEP  # (K,)
         r = self.clean_scan  # (E, N, B)
         reach = np.minimum(np.abs(v) * STOP_TTC + ROBOT_HALF * math.sqrt(2), MAX_RANGE)
-        e, n, b = np.nonzero(r < reach[..., None])
+        mask = r < reach[..., None]
+        e, n, b = _nonzero(mask)
         if len(e) == 0:
-            return out
-        x, y, th = arc_poses(v[e, n], om[e, n], taus)  # (C, K)
-        rb = r[e, n, b][:, None]
+            return np.full((self.E, self.N), np.inf)
+        taus = _OBSTACLE_TAUS  # (K,)
+        K = len(taus)
+        # The arc once per agent (``ego``: :func:`_arc` at SOCIAL_TAUS, whose first K are
+        # these taus), then per candidate scan point.
+        if ego is None:
+            ego = _arc(v, om, SOCIAL_TAUS)
+        a = e * self.N + n
+        x, y, _, c, s = ego.reshape(5, -1, len(SOCIAL_TAUS))[:, :, :K].take(a, axis=1)
+        rb = r[mask][:, None]
         dx, dy = rb * _BIN_COS[b][:, None] - x, rb * _BIN_SIN[b][:, None] - y
-        c, s = np.cos(th), np.sin(th)
         inside = (np.abs(dx * c + dy * s) <= ROBOT_HALF) & (np.abs(-dx * s + dy * c) <= ROBOT_HALF)
-        first = np.where(inside.any(axis=-1), taus[np.argmax(inside, axis=-1)], np.inf)
-        np.minimum.at(out, (e, n), first)
-        return out
+        # First inside time (taus increase) per point, then the minimum over the agent's points.
+        first = np.where(inside, taus, np.inf).min(axis=-1)
+        per_bin = np.full(r.shape, np.inf)
+        per_bin[mask] = first
+        return per_bin.min(axis=-1)
 
-    def _pairs(self, radius: float):
-        """Ordered pairs (e, i, j), i != j, with centres closer than ``radius``."""
-        d = self.pos[:, None, :, :] - self.pos[:, :, None, :]  # d[e, i, j] = pos_j - pos_i
-        dist2 = np.sum(d * d, axis=-1)
-        near = dist2 < radius * radius
-        near[:, np.arange(self.N), np.arange(self.N)] = False
-        e, i, j = np.nonzero(near)
-        return e, i, j, d[e, i, j]
-
-    def _ttc_agents(self, v: np.ndarray, om: np.ndarray) -> np.ndarray:
+    def _ttc_agents(self, v: np.ndarray, om: np.ndarray, d: np.ndarray, dist2: np.ndarray,
+                    cos_th: np.ndarray, sin_th: np.ndarray, ego=None) -> np.ndarray:
         """t_social: first time the ego's commanded sweep meets another agent's extrapolated
-        square (within SOCIAL_RANGE), capped at T_SOCIAL_MAX."""
-        out = np.full((self.E, self.N), T_SOCIAL_MAX)
-        e, i, j, d = self._pairs(SOCIAL_RANGE)
+        square (within SOCIAL_RANGE), capped at T_SOCIAL_MAX. ``d``, ``dist2``: pair offsets of
+        the current poses (:func:`_pair_offsets`); ``cos_th``, ``sin_th`` of the headings."""
+        E, N = self.E, self.N
+        out = np.full((E, N), T_SOCIAL_MAX)
+        near = dist2 < SOCIAL_RANGE * SOCIAL_RANGE
+        e, i, j = _nonzero(near)
         if len(e) == 0:
             return out
         taus = SOCIAL_TAUS
-        th_i, th_j = self.theta[e, i], self.theta[e, j]
-        # Arcs once per agent (commanded for the ego, current for the other), then per pair.
-        ego, other = arc_poses(v, om, taus), arc_poses(self.v, self.om, taus)  # (E, N, K) each
-        xi, yi, ai = (a[e, i] for a in ego)  # ego frame, (P, K)
-        xj, yj, aj = (a[e, j] for a in other)  # other's own frame
-        ci, si = np.cos(th_i)[:, None], np.sin(th_i)[:, None]
-        cj, sj = np.cos(th_j)[:, None], np.sin(th_j)[:, None]
-        rx = d[:, 0:1] + (xj * cj - yj * sj) - (xi * ci - yi * si)
-        ry = d[:, 1:2] + (xj * sj + yj * cj) - (xi * si + yi * ci)
+        K = len(taus)
+        # Arcs once per agent (commanded for the ego, current for the other) turned into the
+        # world frame, then per pair.
+        ego = _arc(v, om, taus) if ego is None else ego  # (5, E, N, K) ego frame
+        oth = _arc(self.v, self.om, taus)  # other's own frame
+        # In the world frame: (x c - y s, x s + y c) = x (c, c) + (y, x) (-s, s).
+        ci = cos_th[..., None]
+        s2 = sin_th[..., None] * _SIGNS  # (2, E, N, 1): -s, s
+        ego_w = (ego[:2] * ci + ego[1::-1] * s2).reshape(2, -1, K)
+        oth_w = (oth[:2] * ci + oth[1::-1] * s2).reshape(2, -1, K)
+        pi, pj = e * N + i, e * N + j
+        dd = d[near].T[..., None]  # (2, P, 1)
+        rxy = dd + oth_w.take(pj, axis=1) - ego_w.take(pi, axis=1)  # (2, P, K)
+        rx, ry = rxy
         # Circumscribed discs first: the exact square test runs only where they touch.
         close = rx * rx + ry * ry <= (2 * ROBOT_HALF * math.sqrt(2)) ** 2
-        p, k = np.nonzero(close)
-        hit = np.zeros(close.shape, bool)
-        if len(p):
-            cai, sai = np.cos(ai[p, k]), np.sin(ai[p, k])
-            caj, saj = np.cos(aj[p, k]), np.sin(aj[p, k])
-            c1 = ci[p, 0] * cai - si[p, 0] * sai
-            s1 = si[p, 0] * cai + ci[p, 0] * sai
-            c2 = cj[p, 0] * caj - sj[p, 0] * saj
-            s2 = sj[p, 0] * caj + cj[p, 0] * saj
-            hit[p, k] = squares_overlap_cs(rx[p, k], ry[p, k], c1, s1, c2, s2, ROBOT_HALF)
-        first = np.where(hit.any(axis=1), taus[np.argmax(hit, axis=1)], T_SOCIAL_MAX)
-        np.minimum.at(out, (e, i), first)
+        p, k = _nonzero(close)
+        if len(p) == 0:
+            return out
+        a_i, a_j = pi[p], pj[p]
+        fi, fj = a_i * K + k, a_j * K + k
+        cai, sai = ego[3:].reshape(2, -1).take(fi, axis=1)
+        caj, saj = oth[3:].reshape(2, -1).take(fj, axis=1)
+        cth, sth = cos_th.reshape(-1), sin_th.reshape(-1)
+        ci_, si_ = cth[a_i], sth[a_i]
+        cj_, sj_ = cth[a_j], sth[a_j]
+        c1 = ci_ * cai - si_ * sai
+        s1 = si_ * cai + ci_ * sai
+        c2 = cj_ * caj - sj_ * saj
+        s2 = sj_ * caj + cj_ * saj
+        hit = squares_overlap_cs(rx[p, k], ry[p, k], c1, s1, c2, s2, ROBOT_HALF)
+        # taus increase: the first hit of every (ego, other) is the smallest tau among the hits.
+        np.minimum.at(out.reshape(-1), a_i[hit], taus[k[hit]])
         return out
 
-    def _resolve_collisions(self, old_pos, old_th, new_pos, new_th, v_new) -> np.ndarray:
-        """Revert robots whose new pose overlaps a segment or another robot (in place)."""
-        # Only robots whose new square may reach a segment get the exact test. The bound is the
-        # exact clearance of the nearest table cell (1-Lipschitz), not the scan: 1-degree rays
-        # overestimate the distance to a wall seen end-on by several centimetres.
-        reach = np.abs(v_new) * DT + ROBOT_HALF * math.sqrt(2) + 1e-3
-        cand = self._static_clearance(old_pos) < reach
-        collision = np.zeros((self.E, self.N), bool)
-        if cand.any():
-            e, i = np.nonzero(cand)
-            hit = self._overlaps_static(e, new_pos[e, i], new_th[e, i])
-            collision[e[hit], i[hit]] = True
+    def _resolve_collisions(self, old_pos, old_th, new_pos, new_th, static_hit):
+        """Revert robots whose new pose overlaps a segment or another robot (in place).
+
+        ``static_hit``: the robots whose new pose touches a segment (exact tests, see step).
+        Only robots whose new square may reach a segment get that test. The bound is the exact
+        clearance of the nearest table cell (1-Lipschitz), not the scan: 1-degree rays
+        overestimate the distance to a wall seen end-on by several centimetres.
+        Returns the collision flags and the pair offsets (:func:`_pair_offsets`) of the final
+        ``new_pos``."""
+        collision = static_hit.copy()
         for _ in range(self.N + 1):  # each pass can only revert more robots; N+1 passes suffice
-            new_pos[collision] = old_pos[collision]
-            new_th[collision] = old_th[collision]
-            d = new_pos[:, None, :, :] - new_pos[:, :, None, :]
-            close = np.sum(d * d, axis=-1) < (2 * ROBOT_HALF * math.sqrt(2)) ** 2
-            close[:, np.arange(self.N), np.arange(self.N)] = False
-            e, i, j = np.nonzero(close)
+            if collision.any():
+                new_pos[collision] = old_pos[collision]
+                new_th[collision] = old_th[collision]
+            d, dist2 = _pair_offsets(new_pos)
+            close = dist2 < (2 * ROBOT_HALF * math.sqrt(2)) ** 2
+            e, i, j = _nonzero(close)
             if len(e) == 0:
                 break
             ov = squares_overlap(d[e, i, j], new_th[e, j] - new_th[e, i], new_th[e, i], ROBOT_HALF - 1e-9)
@@ -378,58 +457,89 @@ class NavEnv:
                 # Both already at their old, mutually free poses.
                 break
             collision |= bad
-        return collision
+        return collision, d, dist2
 
     def _static_clearance(self, pos: np.ndarray) -> np.ndarray:
         """Lower bound ``(E, N)`` on the distance from ``pos (E, N, 2)`` to the nearest segment."""
         w = self.world
-        lid = self.layout_id[:, None]
-        nx, ny = w.nx[lid], w.ny[lid]
-        f = (pos - w.origin[lid]) / CELL
-        ix = np.clip(np.floor(f[..., 0]).astype(np.int64), 0, nx - 1)
-        iy = np.clip(np.floor(f[..., 1]).astype(np.int64), 0, ny - 1)
+        origin, nx, ny, cell_offset = self._env_layout()
+        f = (pos - origin) / CELL
+        ix = _clip(np.floor(f[..., 0]).astype(np.int64), 0, nx - 1)
+        iy = _clip(np.floor(f[..., 1]).astype(np.int64), 0, ny - 1)
         off = np.hypot(f[..., 0] - ix - 0.5, f[..., 1] - iy - 0.5) * CELL
-        return w.clearance[w.cell_offset[lid] + ix * ny + iy] - off
+        return w.clearance[cell_offset + ix * ny + iy] - off
 
-    def _turn_blocked(self, new_th: np.ndarray) -> np.ndarray:
+    def _turn_blocked(self, new_th: np.ndarray, clearance: np.ndarray | None = None,
+                      d: np.ndarray | None = None, dist2: np.ndarray | None = None) -> np.ndarray:
         """Robots whose square, turned in place to ``new_th``, would touch a segment or another
-        robot's current square: ``(E, N)`` bool (exact tests, near candidates only)."""
+        robot's current square: ``(E, N)`` bool (exact tests, near candidates only).
+        ``clearance``, ``d``, ``dist2``: of the current poses, computed here when not given."""
+        if clearance is None:
+            clearance = self._static_clearance(self.pos)
+        if d is None:
+            d, dist2 = _pair_offsets(self.pos)
         blocked = np.zeros((self.E, self.N), bool)
         turning = np.abs(_wrap(new_th - self.theta)) > 1e-12
-        near = turning & (self._static_clearance(self.pos) < ROBOT_HALF * math.sqrt(2) + 0.02)
+        near = turning & (clearance < ROBOT_HALF * math.sqrt(2) + 0.02)
         if near.any():
-            e, i = np.nonzero(near)
+            e, i = _nonzero(near)
             blocked[e, i] = self._overlaps_static(e, self.pos[e, i], new_th[e, i])
-        d = self.pos[:, None, :, :] - self.pos[:, :, None, :]
-        close = np.sum(d * d, axis=-1) < (2 * ROBOT_HALF * math.sqrt(2)) ** 2
-        close[:, np.arange(self.N), np.arange(self.N)] = False
+        return blocked | self._turn_blocked_by_robots(new_th, turning, d, dist2)
+
+    def _turn_blocked_by_robots(self, new_th, turning, d, dist2) -> np.ndarray:
+        """The robot part of :meth:`_turn_blocked`: turning robots whose square at ``new_th``
+        would touch another robot's current square."""
+        blocked = np.zeros((self.E, self.N), bool)
+        close = dist2 < (2 * ROBOT_HALF * math.sqrt(2)) ** 2
         close &= turning[:, :, None]
-        e, i, j = np.nonzero(close)
+        e, i, j = _nonzero(close)
         if len(e):
             hit = squares_overlap(d[e, i, j], self.theta[e, j] - new_th[e, i], new_th[e, i], ROBOT_HALF - 1e-9)
             blocked[e[hit], i[hit]] = True
         return blocked
 
     def _overlaps_static(self, e: np.ndarray, pos: np.ndarray, th: np.ndarray) -> np.ndarray:
-        """Exact test: does the square at ``pos (C, 2)``, ``th (C,)`` touch any segment of its layout?"""
-        segs = self.world.segments[self.layout_id[e]]  # (C, S, 4)
-        c, s = np.cos(th)[:, None], np.sin(th)[:, None]
-        # Segment endpoints in the robot frame.
-        ax, ay = segs[..., 0] - pos[:, 0:1], segs[..., 1] - pos[:, 1:2]
-        bx, by = segs[..., 2] - pos[:, 0:1], segs[..., 3] - pos[:, 1:2]
-        p0 = np.stack([ax * c + ay * s, -ax * s + ay * c], axis=-1)
-        p1 = np.stack([bx * c + by * s, -bx * s + by * c], axis=-1)
-        return np.any(_segment_hits_box(p0, p1, ROBOT_HALF), axis=1)
+        """Exact test: does the square at ``pos (C, 2)``, ``th (C,)`` touch any segment of its layout?
+
+        Only the segments listed for the grid cell of ``pos`` (:func:`_near_segments`) are
+        tested; they include every segment that the square can touch at any heading.
+        """
+        w = self.world
+        lid = self.layout_id[e]
+        table, segs_ext, dims = _near_segments(w)
+        cell = np.floor((pos - w.origin[lid]) / CELL)  # (C, 2) grid cell (ix, iy)
+        dims = dims[lid]  # (C, 2): nx, ny
+        if ((cell >= 0) & (cell < dims)).all():
+            ij = cell.astype(np.int64)
+            k = table[w.cell_offset[lid] + ij[:, 0] * dims[:, 1] + ij[:, 1]]  # (C, K)
+            segs = segs_ext[lid[:, None], k]  # (C, K, 4)
+        else:  # off the grid: every segment of the layout
+            segs = w.segments[lid]  # (C, S, 4)
+        c, s = np.cos(th)[:, None, None], np.sin(th)[:, None, None]
+        # Segment endpoints in the robot frame: x = (ax, bx), y = (ay, by) -> p = (p0, p1).
+        rel = segs - np.concatenate([pos, pos], axis=1)[:, None, :]
+        x, y = rel[..., 0::2], rel[..., 1::2]
+        px, py = x * c + y * s, -x * s + y * c
+        hits = _segment_hits_box_xy(px[..., 0], py[..., 0], px[..., 1], py[..., 1], ROBOT_HALF)
+        return hits.any(axis=1)
+
+    def _env_layout(self):
+        """Per environment ``(E, 1, 2)`` origin and ``(E, 1)`` nx, ny, cell offset of its layout
+        (kept until ``layout_id`` changes)."""
+        c = getattr(self, "_env_layout_cache", None)
+        if c is None or c[0] is not self.world or c[1].shape != self.layout_id.shape or not (c[1] == self.layout_id).all():
+            w, lid = self.world, self.layout_id[:, None]
+            c = (w, self.layout_id.copy(), (w.origin[lid], w.nx[lid], w.ny[lid], w.cell_offset[lid]))
+            self._env_layout_cache = c
+        return c[2]
 
     def _waypoint_distance(self) -> np.ndarray:
-        return np.linalg.norm(self._waypoint_xy() - self.pos, axis=-1)
+        return _norm(self._waypoint_xy() - self.pos)
 
     def _waypoint_xy(self) -> np.ndarray:
-        w = self.world
-        lid = self.layout_id[:, None]
-        ny = w.ny[lid]
+        origin, _, ny, _ = self._env_layout()
         ix, iy = np.divmod(self.wp_node, ny)
-        return w.origin[lid] + (np.stack([ix, iy], axis=-1) + 0.5) * CELL
+        return origin + (_stack_last([ix, iy]) + 0.5) * CELL
 
     def current_goal(self) -> np.ndarray:
         """Goal index (into the layout's goals) each agent is heading for: ``(E, N)``."""
@@ -470,30 +580,34 @@ class NavEnv:
         else:
             self.prev_d[envs] = d[envs]
 
-    def _scan(self, envs: np.ndarray | None = None) -> np.ndarray:
-        """Noise-free 18-bin scan: static table lookup (bilinear) min'ed with other agents."""
-        envs = np.arange(self.E) if envs is None else np.asarray(envs)
+    def _scan(self, envs: np.ndarray | None = None, pair=None) -> np.ndarray:
+        """Noise-free 18-bin scan: static table lookup (bilinear) min'ed with other agents.
+        ``pair``: :func:`_pair_offsets` of the current poses (all envs), if known."""
         w = self.world
-        lid = self.layout_id[envs][:, None, None]  # (e, 1, 1)
-        pos, th = self.pos[envs], self.theta[envs]
-        f = (pos - w.origin[lid[:, :, 0]]) / CELL - 0.5  # (e, N, 2)
-        nx, ny = w.nx[lid[..., 0]], w.ny[lid[..., 0]]
-        i0 = np.clip(np.floor(f[..., 0]).astype(np.int64), 0, nx - 2)
-        j0 = np.clip(np.floor(f[..., 1]).astype(np.int64), 0, ny - 2)
-        tx = np.clip(f[..., 0] - i0, 0.0, 1.0)[..., None]
-        ty = np.clip(f[..., 1] - j0, 0.0, 1.0)[..., None]
+        if envs is None:  # every environment: the arrays themselves (only read here)
+            envs = slice(None)
+            pos, th = self.pos, self.theta
+            origin, nx, ny, cell_offset = self._env_layout()  # (E, 1, 2), (E, 1) ...
+        else:
+            envs = np.asarray(envs)
+            lid = self.layout_id[envs][:, None]  # (e, 1)
+            pos, th = self.pos[envs], self.theta[envs]
+            origin, nx, ny, cell_offset = w.origin[lid], w.nx[lid], w.ny[lid], w.cell_offset[lid]
+        f = (pos - origin) / CELL - 0.5  # (e, N, 2)
+        i0 = _clip(np.floor(f[..., 0]).astype(np.int64), 0, nx - 2)
+        j0 = _clip(np.floor(f[..., 1]).astype(np.int64), 0, ny - 2)
+        tx = _clip(f[..., 0] - i0, 0.0, 1.0)[..., None]
+        ty = _clip(f[..., 1] - j0, 0.0, 1.0)[..., None]
         # First 1-degree ray of each bin: heading - 180 deg + 20 deg per bin, rounded, mod 360.
         k = (np.floor(np.rad2deg(th) + 0.5).astype(np.int64) % N_ANGLES)[..., None] + _BIN_START
         k -= N_ANGLES * (k >= N_ANGLES)
         # Flat indices into the (cells, 360) table: one take per corner is much cheaper than
         # two-dimensional fancy indexing.
-        base = (w.cell_offset[lid[..., 0]] + i0 * ny + j0)[..., None] * N_ANGLES + k  # (e, N, B)
+        base = (cell_offset + i0 * ny + j0)[..., None] * N_ANGLES + k  # (e, N, B)
         step_x = ny[..., None] * N_ANGLES
-        flat = w.scan.reshape(-1)
-        s00 = flat.take(base).astype(np.float64)
-        s10 = flat.take(base + step_x).astype(np.float64)
-        s01 = flat.take(base + N_ANGLES).astype(np.float64)
-        s11 = flat.take(base + step_x + N_ANGLES).astype(np.float64)
+        # The four corners (i0, j0), (i0 + 1, j0), (i0, j0 + 1), (i0 + 1, j0 + 1) in one take.
+        corners = step_x * _CORNER_X + _CORNER_Y  # (4, e, 1, 1)
+        s00, s10, s01, s11 = w.scan.reshape(-1).take(base + corners).astype(np.float64)
         lo_y = s00 + (s10 - s00) * tx
         scan = lo_y + (s01 + (s11 - s01) * tx - lo_y) * ty
         # Where the four cells disagree, an obstacle edge crosses the bin's border between them
@@ -501,44 +615,46 @@ class NavEnv:
         # get the exact minimum over the wedge instead.
         lo = np.minimum(np.minimum(s00, s10), np.minimum(s01, s11))
         hi = np.maximum(np.maximum(s00, s10), np.maximum(s01, s11))
-        fe, fi, fb = np.nonzero(hi - lo > SCAN_EXACT_SPREAD)
+        fe, fi, fb = _nonzero(hi - lo > SCAN_EXACT_SPREAD)
         if len(fe):
             a0 = th[fe, fi] - math.pi + fb * (2 * math.pi / N_BINS)
+            if getattr(self, "_boxes", None) is None or self._boxes.source is not w.segments:
+                self._boxes = SegmentBoxes.of(w.segments)
             scan[fe, fi, fb] = _wedge_min_range(pos[fe, fi], a0, 2 * math.pi / N_BINS,
-                                                self.layout_id[envs][fe], w.segments)
-        return self._scan_agents(envs, scan)
+                                                self.layout_id[envs][fe], w.segments, self._boxes)
+        return self._scan_agents(envs, scan, pair)
 
-    def _scan_agents(self, envs: np.ndarray, scan: np.ndarray) -> np.ndarray:
+    def _scan_agents(self, envs: np.ndarray, scan: np.ndarray, pair=None) -> np.ndarray:
         """Min the scan with rays at the other agents' squares (only pairs within range)."""
-        pos, th = self.pos[envs], self.theta[envs]
-        d = pos[:, None, :, :] - pos[:, :, None, :]
-        dist = np.linalg.norm(d, axis=-1)
+        pos, th = (self.pos, self.theta) if isinstance(envs, slice) else (self.pos[envs], self.theta[envs])
+        d, dist2 = _pair_offsets(pos) if pair is None else pair
+        dist = np.sqrt(dist2)
         reach = MAX_RANGE + ROBOT_HALF * math.sqrt(2)
         near = dist < reach
-        near[:, np.arange(self.N), np.arange(self.N)] = False
-        e, i, j = np.nonzero(near)
+        e, i, j = _nonzero(near)
         if len(e) == 0:
             return scan
-        dd, r = d[e, i, j], dist[e, i, j]
+        dd, r = d[near], dist[near]
         bearing = np.arctan2(dd[:, 1], dd[:, 0])
         half = np.arcsin(np.minimum(1.0, ROBOT_HALF * math.sqrt(2) / np.maximum(r, 1e-6)))
-        offs = np.linspace(-1.0, 1.0, AGENT_RAYS)
-        ang = bearing[:, None] + half[:, None] * offs  # (P, R) world angles
+        ang = bearing[:, None] + half[:, None] * _RAY_OFFSETS  # (P, R) world angles
         # Ray from observer i in the frame of square j.
-        cj, sj = np.cos(th[e, j])[:, None], np.sin(th[e, j])[:, None]
+        a_j = e * self.N + j
+        cj, sj = np.cos(th).reshape(-1)[a_j][:, None], np.sin(th).reshape(-1)[a_j][:, None]
         ox, oy = -dd[:, 0:1], -dd[:, 1:2]  # observer relative to j
         lox, loy = ox * cj + oy * sj, -ox * sj + oy * cj
         ux, uy = np.cos(ang), np.sin(ang)
         lux, luy = ux * cj + uy * sj, -ux * sj + uy * cj
         t_hit = _ray_box(lox, loy, lux, luy, ROBOT_HALF)
-        rel = _wrap(ang - th[e, i][:, None])
-        b = np.clip(((rel + math.pi) / (2 * math.pi / N_BINS)).astype(np.int64), 0, N_BINS - 1)
+        rel = _wrap_large(ang - th[e, i][:, None])
+        b = _clip(((rel + math.pi) / (2 * math.pi / N_BINS)).astype(np.int64), 0, N_BINS - 1)
         flat = scan.reshape(-1)
         idx = ((e[:, None] * self.N + i[:, None]) * N_BINS + b)
         np.minimum.at(flat, idx.ravel(), np.minimum(t_hit, MAX_RANGE).ravel())
         return flat.reshape(scan.shape)
 
-    def _observe(self, dpos, dth, old_th=None, draw_noise: bool = True) -> np.ndarray:
+    def _observe(self, dpos, dth, old_th=None, draw_noise: bool = True, cs=None, wp_xy=None) -> np.ndarray:
+        """``cs``: ``(cos, sin)`` of ``old_th`` and ``wp_xy``: :meth:`_waypoint_xy`, if known."""
         E, N = self.E, self.N
         old_th = self.theta if old_th is None else old_th
         if draw_noise:
@@ -551,14 +667,14 @@ class NavEnv:
             )
         n_scan, n_scale, n_phi = self._noise
         obs = np.empty((E, N, OBS_DIM), dtype=np.float32)
-        obs[..., :18] = np.clip(self.clean_scan + n_scan, 0.0, MAX_RANGE)
-        c, s = np.cos(old_th), np.sin(old_th)
+        obs[..., :18] = _clip(self.clean_scan + n_scan, 0.0, MAX_RANGE)
+        c, s = (np.cos(old_th), np.sin(old_th)) if cs is None else cs
         local_dx = (dpos[..., 0] * c + dpos[..., 1] * s) / DT
         local_dy = (-dpos[..., 0] * s + dpos[..., 1] * c) / DT
         rate = dth / DT
-        raw = np.stack([self.v, self.om, local_dx, local_dy, np.cos(rate), np.sin(rate)], axis=-1)
-        obs[..., 18:24] = raw * n_scale
-        rel = self._waypoint_xy() - self.pos
+        raw = _stack_last([self.v, self.om, local_dx, local_dy, np.cos(rate), np.sin(rate)])
+        np.multiply(raw, n_scale, out=obs[..., 18:24])  # float64 product, rounded to float32
+        rel = (self._waypoint_xy() if wp_xy is None else wp_xy) - self.pos
         phi = np.arctan2(rel[..., 1], rel[..., 0]) - self.theta + n_phi
         obs[..., 24] = np.cos(phi)
         obs[..., 25] = np.sin(phi)
@@ -589,12 +705,57 @@ def _goal_sequences(groups, rng, n_agents: int) -> np.ndarray:
     return out
 
 
+def _stack_last(arrays) -> np.ndarray:
+    """``np.stack(arrays, axis=-1)`` (the same array) with less call overhead."""
+    return np.concatenate([a[..., None] for a in arrays], axis=-1)
+
+
+def _pair_offsets(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``d[e, i, j] = pos_j - pos_i`` ``(E, N, N, 2)`` and its squared length ``(E, N, N)``, with
+    ``inf`` on the diagonal (an agent is never its own neighbour)."""
+    d = pos[:, None, :, :] - pos[:, :, None, :]
+    d2 = d * d
+    dist2 = d2[..., 0] + d2[..., 1]  # np.sum(d * d, axis=-1), without a reduction's overhead
+    n = pos.shape[1]
+    dist2.reshape(len(pos), n * n)[:, :: n + 1] = np.inf
+    return d, dist2
+
+
+def _norm(x: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(x, axis=-1)`` (the same operations, so the same bits), without its overhead."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1))
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+def _wrap_large(a: np.ndarray) -> np.ndarray:
+    """:func:`_wrap`, bit for bit, faster on large arrays within two turns of the range.
+
+    numpy's float remainder is ``m = fmod(y, b)``, plus ``b`` when ``m < 0``, and ``+0.0`` when
+    ``m == 0``. For ``-b <= y < 2 b`` that is ``y + b`` (y < 0), ``y - b`` (y >= b, exact) or
+    ``y`` (fmod is exact): the selects below, without the slow libm call.
+    """
+    y = a + math.pi
+    if y.size < 4096 or not (y.min() >= -2 * math.pi and y.max() < 4 * math.pi):
+        return y % (2 * math.pi) - math.pi
+    two_pi = 2 * math.pi
+    return np.where(y < 0.0, y + two_pi, np.where(y >= two_pi, y - two_pi, y)) - math.pi
+
+
 def _ray_box(ox, oy, ux, uy, half):
     """Slab test: distance along rays (origin o, direction u, box frame) to the box; inf if missed."""
+    if np.abs(ux).min(initial=np.inf) > 1e-12 and np.abs(uy).min(initial=np.inf) > 1e-12:
+        # No ray parallel to a slab (the usual case): the general branch below without the
+        # special cases, the same operations on the same values.
+        inv_x, inv_y = 1.0 / ux, 1.0 / uy
+        tx1, tx2 = (-half - ox) * inv_x, (half - ox) * inv_x
+        ty1, ty2 = (-half - oy) * inv_y, (half - oy) * inv_y
+        t_near = np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2))
+        t_far = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
+        t0 = np.maximum(t_near, 0.0)
+        return np.where(t_far >= t0, t0, np.inf)
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_x = np.where(np.abs(ux) > 1e-12, 1.0 / ux, np.inf)
         inv_y = np.where(np.abs(uy) > 1e-12, 1.0 / uy, np.inf)
@@ -613,8 +774,51 @@ def _ray_box(ox, oy, ux, uy, half):
     return np.where(ok, np.maximum(t_near, 0.0), np.inf)
 
 
+SEGMENT_GROUP = 8  #: consecutive segments per bounding-box group (culling in _wedge_min_range)
+_WEDGE_DIRECT_PAIRS = 20_000  #: below this many (wedge, segment) tests, skip the groups
+
+
+@dataclass
+class SegmentBoxes:
+    """Axis-aligned boxes of a world's segments ``(L, S, 4)`` for culling, stored as
+    ``(lo_x, -hi_x, lo_y, -hi_y)`` so that "boxes meet" is four ``<=`` tests against
+    ``(hi_x', -lo_x', hi_y', -lo_y')`` of the other box (negation is exact).
+
+    ``member``: ``(L * S' / SEGMENT_GROUP, SEGMENT_GROUP, 4)``, S' = S padded with NaN to whole
+    groups; ``group``: ``(L, S' / SEGMENT_GROUP, 4)``, the union of its SEGMENT_GROUP consecutive
+    members' boxes (NaN for groups of padding only, which meet nothing)."""
+
+    source: np.ndarray
+    member: np.ndarray
+    group: np.ndarray
+    tile_columns: np.ndarray  #: ``arange(4 n) % 4``, n = max(groups, SEGMENT_GROUP, S'): tiles (F, 4) rows
+
+    @classmethod
+    def of(cls, segments: np.ndarray) -> "SegmentBoxes":
+        L, S = segments.shape[:2]
+        n = -(-S // SEGMENT_GROUP) * SEGMENT_GROUP
+        segs = np.full((L, n, 4), np.nan)
+        segs[:, :S] = segments
+        x1, y1, x2, y2 = segs[..., 0], segs[..., 1], segs[..., 2], segs[..., 3]
+        box = np.stack([np.minimum(x1, x2), -np.maximum(x1, x2), np.minimum(y1, y2), -np.maximum(y1, y2)],
+                       axis=-1).reshape(L, n // SEGMENT_GROUP, SEGMENT_GROUP, 4)
+        group = np.fmin.reduce(box, axis=2)  # (L, groups, 4): min of lo and of -hi
+        member = box.reshape(-1, SEGMENT_GROUP, 4)
+        tile = np.arange(4 * max(group.shape[1], SEGMENT_GROUP, n)) % 4
+        return cls(segments, member, group, tile)
+
+
+_ALL4 = np.frombuffer(np.ones(4, bool).tobytes(), np.uint32)[0]
+
+
+def _all4(b: np.ndarray) -> np.ndarray:
+    """``b.all(axis=-1)`` for a C-contiguous bool array whose last axis has length 4 (one compare
+    of each 4-byte row, much cheaper than a reduction over a short axis)."""
+    return np.ascontiguousarray(b).view(np.uint32)[..., 0] == _ALL4
+
+
 def _wedge_min_range(origin: np.ndarray, a0: np.ndarray, width: float, lid: np.ndarray,
-                     segments: np.ndarray) -> np.ndarray:
+                     segments: np.ndarray, boxes: SegmentBoxes | None = None) -> np.ndarray:
     """Exact scan bins: for wedges from ``origin (F, 2)`` spanning angles ``a0 .. a0 + width``
     (``width`` < pi), the distance to the nearest point inside the wedge of the segments
     ``segments[lid] (F, S, 4)``, capped at MAX_RANGE. NaN segments (padding) never count.
@@ -627,35 +831,70 @@ def _wedge_min_range(origin: np.ndarray, a0: np.ndarray, width: float, lid: np.n
     if len(origin) == 0:
         return out
     reach = MAX_RANGE / math.cos(width / 2)
-    c0, s0, c1, s1 = np.cos(a0), np.sin(a0), np.cos(a0 + width), np.sin(a0 + width)
-    ox, oy = origin[:, 0], origin[:, 1]
-    bx0 = np.minimum(0.0, reach * np.minimum(c0, c1)) + ox
-    bx1 = np.maximum(0.0, reach * np.maximum(c0, c1)) + ox
-    by0 = np.minimum(0.0, reach * np.minimum(s0, s1)) + oy
-    by1 = np.maximum(0.0, reach * np.maximum(s0, s1)) + oy
+    F = len(origin)
+    edges = np.concatenate([a0[None], (a0 + width)[None]])  # (2, F): u0, u1
+    cos_e, sin_e = np.cos(edges), np.sin(edges)
+    cs = np.concatenate([cos_e[None], sin_e[None]])  # (x|y, u0|u1, F)
+    lo_b = np.minimum(0.0, reach * np.minimum(cs[:, 0], cs[:, 1])) + origin.T  # (bx0, by0)
+    hi_b = np.maximum(0.0, reach * np.maximum(cs[:, 0], cs[:, 1])) + origin.T  # (bx1, by1)
     one = len(segments) == 1
-    segs = segments[:1] if one else segments[lid]  # (1 or F, S, 4): no copy for one layout
-    x1, y1, x2, y2 = segs[..., 0], segs[..., 1], segs[..., 2], segs[..., 3]
-    meet = ((np.minimum(x1, x2) <= bx1[:, None]) & (np.maximum(x1, x2) >= bx0[:, None])
-            & (np.minimum(y1, y2) <= by1[:, None]) & (np.maximum(y1, y2) >= by0[:, None]))
-    f, k = np.nonzero(meet)  # NaN padding compares False
-    if len(f) == 0:
-        return out
-    seg = segs[0, k] if one else segs[f, k]
-    ax, ay = seg[:, 0] - ox[f], seg[:, 1] - oy[f]
-    ex, ey = seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]
-    u0x, u0y, u1x, u1y = c0[f], s0[f], c1[f], s1[f]
-    lo, hi = np.zeros(len(f)), np.ones(len(f))
+    if boxes is None or boxes.source is not segments:
+        boxes = SegmentBoxes.of(segments)
+    # (wedge, segment) pairs whose boxes meet; NaN padding compares False. With many wedges,
+    # groups of segments whose joint box misses the wedge's are skipped first: the same pairs,
+    # found with fewer tests. The wedges' bounds (bx1, -bx0, by1, -by0) are repeated along rows
+    # so that each test is one long compare.
+    n_groups = boxes.group.shape[1]
+    b4 = _stack_last([hi_b, -lo_b]).transpose(1, 0, 2).reshape(F, 4)
+    n_seg = n_groups * SEGMENT_GROUP
+    if F * n_seg <= _WEDGE_DIRECT_PAIRS:  # few wedges: every segment, no grouping
+        bound = b4.take(boxes.tile_columns[: 4 * n_seg], axis=1)
+        mb = boxes.member.reshape(len(boxes.group), -1)  # (L, 4 S')
+        f, k = _nonzero(_all4(((mb[0] if one else mb[lid]) <= bound).reshape(F, n_seg, 4)))
+        if len(f) == 0:
+            return out
+    else:
+        bound = b4.take(boxes.tile_columns[: 4 * max(n_groups, SEGMENT_GROUP)], axis=1)  # np.tile
+        gb = boxes.group.reshape(len(boxes.group), 1, -1)[0] if one else boxes.group.reshape(len(boxes.group), -1)[lid]
+        fg, g = _nonzero(_all4((gb <= bound[:, : 4 * n_groups]).reshape(F, n_groups, 4)))
+        if len(fg) == 0:
+            return out
+        rows = g if one else lid[fg] * n_groups + g
+        cand = boxes.member.take(rows, axis=0) <= bound[:, : 4 * SEGMENT_GROUP].take(fg, axis=0).reshape(-1, SEGMENT_GROUP, 4)
+        c, m = _nonzero(_all4(cand))
+        if len(c) == 0:
+            return out
+        f, k = fg[c], g[c] * SEGMENT_GROUP + m
+    seg = segments[0].take(k, axis=0) if one else segments[lid[f], k]  # (P, 4)
+    # q = a + t e along the segment, relative to the origin: rows (ax, ay), (ex, ey).
+    seg = seg.T  # (4, P)
+    ae = np.empty((2, 2, len(f)))  # (a | e, x | y, P)
+    np.subtract(seg[:2], origin.T.take(f, axis=1), out=ae[0])
+    np.subtract(seg[2:], seg[:2], out=ae[1])
+    # Rows u0x, u1y and u0y, u1x of the pairs' wedges.
+    U = np.concatenate([cos_e[:1], sin_e[1:], sin_e[:1], cos_e[1:]]).take(f, axis=1)
+    A, B = U[:2], U[2:]
     with np.errstate(divide="ignore", invalid="ignore"):
         # Inside the wedge: left of u0 (cross(u0, q) >= 0) and right of u1 (cross(q, u1) >= 0);
-        # each is c + t d >= 0 along the segment q = a + t e.
-        for c, d in ((u0x * ay - u0y * ax, u0x * ey - u0y * ex), (ax * u1y - ay * u1x, ex * u1y - ey * u1x)):
-            r = -c / d
-            lo = np.where(d > 0, np.maximum(lo, r), lo)
-            hi = np.where(d < 0, np.minimum(hi, r), hi)
-            hi = np.where((d == 0) & (c < 0), -1.0, hi)
-    t = np.clip(-(ax * ex + ay * ey) / np.maximum(ex * ex + ey * ey, 1e-12), lo, hi)
-    dist = np.where(lo <= hi, np.hypot(ax + t * ex, ay + t * ey), MAX_RANGE)
+        # each is c + t d >= 0 along the segment: c = (u0x ay - u0y ax, ax u1y - ay u1x) from a,
+        # d likewise from e (cd[0] = c, cd[1] = d; column 0: u0, column 1: u1).
+        cd = A * ae[:, ::-1] - B * ae
+        c_, d_ = cd
+        r = -c_ / d_
+        # t >= each r where d > 0, t <= each r where d < 0, within [0, 1]; a constraint with
+        # d == 0 and c < 0 holds nowhere (hi = -1: empty, whatever else hi would be).
+        lo_r = np.where(d_ > 0, r, -np.inf)
+        hi_r = np.where(d_ < 0, r, np.inf)
+        lo = np.maximum(np.maximum(lo_r[0], lo_r[1]), 0.0)
+        hi = np.minimum(np.minimum(hi_r[0], hi_r[1]), 1.0)
+        flat = d_ == 0
+        if flat.any():
+            never = flat & (c_ < 0)
+            hi = np.where(never[0] | never[1], -1.0, hi)
+    dot, ee = ae[0] * ae[1], ae[1] * ae[1]
+    t = _clip(-(dot[0] + dot[1]) / np.maximum(ee[0] + ee[1], 1e-12), lo, hi)
+    q = ae[0] + t * ae[1]
+    dist = np.where(lo <= hi, np.hypot(q[0], q[1]), MAX_RANGE)
     np.minimum.at(out, f, dist)
     return out
 
@@ -665,16 +904,82 @@ def _segment_hits_box(p0: np.ndarray, p1: np.ndarray, half: float) -> np.ndarray
 
     Liang-Barsky clipping; NaN segments (padding) never hit.
     """
-    dx, dy = p1[..., 0] - p0[..., 0], p1[..., 1] - p0[..., 1]
+    return _segment_hits_box_xy(p0[..., 0], p0[..., 1], p1[..., 0], p1[..., 1], half)
+
+
+def _segment_hits_box_xy(p0x, p0y, p1x, p1y, half: float) -> np.ndarray:
+    """:func:`_segment_hits_box` on the coordinates ``p0 = (p0x, p0y)``, ``p1 = (p1x, p1y)``."""
+    dx, dy = p1x - p0x, p1y - p0y
+    if np.abs(dx).min(initial=np.inf) >= 1e-12 and np.abs(dy).min(initial=np.inf) >= 1e-12:
+        # No segment parallel to a slab and none NaN (the usual case): each slab's entry and exit
+        # parameters are the two ratios below, ordered by the direction; the same operations on
+        # the same values as the general loop, so the same answers.
+        rx1, rx2 = (p0x + half) / -dx, (half - p0x) / dx
+        ry1, ry2 = (p0y + half) / -dy, (half - p0y) / dy
+        px, py = dx > 0, dy > 0
+        t0 = np.maximum(np.maximum(np.where(px, rx1, rx2), np.where(py, ry1, ry2)), 0.0)
+        t1 = np.minimum(np.minimum(np.where(px, rx2, rx1), np.where(py, ry2, ry1)), 1.0)
+        return t0 <= t1
     t0 = np.zeros(dx.shape)
     t1 = np.ones(dx.shape)
     ok = np.isfinite(dx) & np.isfinite(dy)
     with np.errstate(divide="ignore", invalid="ignore"):
-        for p, q in ((-dx, p0[..., 0] + half), (dx, half - p0[..., 0]),
-                     (-dy, p0[..., 1] + half), (dy, half - p0[..., 1])):
+        for p, q in ((-dx, p0x + half), (dx, half - p0x),
+                     (-dy, p0y + half), (dy, half - p0y)):
             par = np.abs(p) < 1e-12
             ok &= ~(par & (q < 0))
             r = q / np.where(par, 1.0, p)
             t0 = np.where(~par & (p < 0), np.maximum(t0, r), t0)
             t1 = np.where(~par & (p > 0), np.minimum(t1, r), t1)
     return ok & (t0 <= t1)
+
+
+#: cells list the segments within this distance of their centre: the square's half-diagonal
+#: (any heading), the cell's half-diagonal (anywhere in the cell) and a wide margin for rounding
+NEAR_SEGMENT_RADIUS = ROBOT_HALF * math.sqrt(2) + CELL * math.sqrt(2) / 2 + 0.05
+#: a segment far from everything: pads the near-segment lists (it never touches a robot)
+_FAR_SEGMENT = np.array([1e6, 2e6, 1e6 + 1.0, 2e6 + 3.0])
+
+
+def _near_segments(world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per grid cell (indexed like ``world.scan``), the segments of its layout within
+    NEAR_SEGMENT_RADIUS of the cell centre: ``table (cells, K)`` of indices into
+    ``segments (L, S + 1, 4)``, ``world.segments`` with :data:`_FAR_SEGMENT` appended at index S,
+    which pads the lists; and ``dims (L, 2)``, the layouts' grid sizes (nx, ny). Built on first
+    use and kept on the world (it never changes)."""
+    cached = world.__dict__.get("_near_segments_cache")
+    if cached is not None and cached[0] is world.segments:
+        return cached[1:]
+    L, S = world.segments.shape[:2]
+    segs_ext = np.concatenate([world.segments, np.broadcast_to(_FAR_SEGMENT, (L, 1, 4))], axis=1)
+    cells, ks = [], []
+    for lid, comp in enumerate(world.layouts):  # once per world, never per step
+        nx, ny = int(world.nx[lid]), int(world.ny[lid])
+        segs = world.segments[lid, : len(comp.segments)]
+        # Candidate cells: those whose centre lies in a segment's box grown by the radius.
+        lo = np.floor((np.minimum(segs[:, :2], segs[:, 2:]) - NEAR_SEGMENT_RADIUS - world.origin[lid]) / CELL - 0.5)
+        hi = np.ceil((np.maximum(segs[:, :2], segs[:, 2:]) + NEAR_SEGMENT_RADIUS - world.origin[lid]) / CELL - 0.5)
+        lo = np.maximum(lo, 0).astype(np.int64)
+        hi = np.minimum(hi, [nx - 1, ny - 1]).astype(np.int64)
+        w_, h_ = np.maximum(hi - lo + 1, 0).T
+        n = w_ * h_
+        seg = np.repeat(np.arange(len(segs)), n)
+        local = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+        ix, iy = lo[seg, 0] + local // h_[seg], lo[seg, 1] + local % h_[seg]
+        centre = world.origin[lid] + (np.stack([ix, iy], axis=-1) + 0.5) * CELL
+        a, b = segs[seg, :2], segs[seg, 2:]
+        ab, ap = b - a, centre - a
+        t = np.clip(np.sum(ap * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-12), 0.0, 1.0)
+        near = np.linalg.norm(centre - (a + t[:, None] * ab), axis=-1) <= NEAR_SEGMENT_RADIUS
+        cells.append(world.cell_offset[lid] + ix[near] * ny + iy[near])
+        ks.append(seg[near])
+    cells, ks = np.concatenate(cells), np.concatenate(ks)
+    order = np.lexsort((ks, cells))
+    cells, ks = cells[order], ks[order]
+    slot = np.arange(len(cells)) - np.searchsorted(cells, cells)  # rank within the cell
+    k_max = int(slot.max(initial=-1)) + 1 or 1
+    table = np.full((len(world.scan), k_max), S, dtype=np.int32)
+    table[cells, slot] = ks
+    dims = np.stack([world.nx, world.ny], axis=-1).astype(np.int64)
+    world.__dict__["_near_segments_cache"] = (world.segments, table, segs_ext, dims)
+    return table, segs_ext, dims

@@ -22,8 +22,13 @@ def test_tiny_training_run_writes_metrics_checkpoints_and_resumes(tmp_path):
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert len(rows) >= 2 and all(r["episode_return"] for r in rows)
     assert (out / "learning_curve.png").stat().st_size > 1000
-    snaps = sorted((out / "snapshots").glob("policy_*.pt"))
+    snaps = sorted((out / "snapshots").glob("policy_??????.pt"))
     assert snaps and load_policy(snaps[-1]).meta["updates"] == pol.meta["updates"]
+    avg = load_policy(snaps[-1].with_name(snaps[-1].stem + "_avg.pt"))
+    assert avg.meta["averaged"] == TrainConfig().actor_average
+    # the average lags the acting policy: same shapes, different weights after training
+    raw_w = dict(load_policy(snaps[-1]).actor.named_parameters())
+    assert any(not torch.equal(p, raw_w[n]) for n, p in avg.actor.named_parameters())
     first = torch.load(out / "train_state.pt", weights_only=False)["counters"]
 
     train(TrainConfig(**TINY), out, minutes=0.08, resume=True, progress=False)
