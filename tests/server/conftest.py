@@ -53,7 +53,7 @@ class ServerProcess:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
-                    "PREFNAV_CONTROLLER": os.environ.get("PREFNAV_TEST_CONTROLLER", "scripted"),
+                    "PREFNAV_CONTROLLER": os.environ.get("PREFNAV_TEST_CONTROLLER", "policy"),
                     "PREFNAV_WORKER_POLL_S": "0.2", "PREFNAV_PORT": str(self.port), "OMP_NUM_THREADS": "1",
                     **({"PREFNAV_DATABASE_URL": db_url} if db_url else {}), **(extra_env or {})}
         self.proc: subprocess.Popen | None = None
