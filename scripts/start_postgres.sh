@@ -11,7 +11,7 @@ if ! command -v pg_ctlcluster >/dev/null 2>&1; then
   fi
 fi
 version=$(ls /etc/postgresql | sort -n | tail -1)
-pg_ctlcluster "$version" main start 2>/dev/null || true
+pg_ctlcluster "$version" main start >/dev/null 2>&1 || true  # stdout carries only the URL
 for _ in $(seq 1 30); do
   pg_isready -q -h 127.0.0.1 && break
   sleep 1

@@ -1,6 +1,7 @@
 """Pydantic schemas of the REST API (request bodies are validated: 422 names the field)."""
 from __future__ import annotations
 
+import unicodedata
 from datetime import datetime
 from typing import Literal
 
@@ -19,6 +20,13 @@ class OptimizerSettings(BaseModel):
     n_forward: int | None = Field(None, ge=2, le=1000)
 
 
+def _plain_text(v: str, what: str) -> str:
+    """Refuse control characters (NUL cannot be stored by PostgreSQL) and unpaired surrogates."""
+    if any(unicodedata.category(c) in ("Cc", "Cs") for c in v):
+        raise ValueError(f"{what} must not contain control characters or unpaired surrogates")
+    return v
+
+
 class StudyCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(min_length=1, max_length=200)
@@ -35,10 +43,15 @@ class StudyCreate(BaseModel):
     controller: Literal["policy", "scripted"] | None = None
     optimizer: OptimizerSettings | None = None
 
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        return _plain_text(v, "the study name")
+
     @field_validator("participants")
     @classmethod
     def _names(cls, v: list[str]) -> list[str]:
-        names = [n.strip() for n in v]
+        names = [_plain_text(n, "a participant name").strip() for n in v]
         if any(not n or len(n) > 100 for n in names):
             raise ValueError("each participant name must have 1-100 characters")
         if len(set(names)) != len(names):
@@ -95,6 +108,11 @@ class VoteIn(BaseModel):
     query_id: int = Field(ge=1, le=2**31 - 1)
     choice: Literal["A", "B"]
     request_id: str = Field(min_length=1, max_length=100)
+
+    @field_validator("request_id")
+    @classmethod
+    def _request_id(cls, v: str) -> str:
+        return _plain_text(v, "request_id")
 
 
 class VoteOut(BaseModel):

@@ -84,6 +84,16 @@ def test_full_study_two_iterations_and_validation(server, admin):
     assert traj["w"] == (q["w1"] if q["first_is_a"] else q["w2"])
 
 
+def test_text_with_control_characters_is_refused_before_storage(server, admin):
+    """PostgreSQL cannot store NUL: such names are bad input (422 naming the field), not a 500."""
+    before = httpx.get(server.url + "/api/studies", headers=admin).json()
+    for body, field in (({"name": "cafe\u0000", "participants": ["ann"]}, "name"),
+                        ({"name": "cafe", "participants": ["ann", "b\u0000b"]}, "participants")):
+        r = httpx.post(server.url + "/api/studies", headers=admin, json=body)
+        assert r.status_code == 422 and field in r.json()["detail"][0]["loc"], r.text
+    assert httpx.get(server.url + "/api/studies", headers=admin).json() == before
+
+
 def test_vote_replay_and_contradiction(server, admin):
     url = server.url
     created = create_study(url, ["solo", "other"], iterations=1, pairs_per_participant=2, auto_advance=True)
@@ -99,6 +109,8 @@ def test_vote_replay_and_contradiction(server, admin):
     assert r3.status_code == 409
     r4 = httpx.post(url + "/api/me/votes", headers=bearer(tok), json={**body, "choice": "C"})
     assert r4.status_code == 422 and "choice" in r4.text
+    r5 = httpx.post(url + "/api/me/votes", headers=bearer(tok), json={**body, "request_id": "req\u0000-3"})
+    assert r5.status_code == 422 and "request_id" in r5.text
     exp = httpx.get(f"{url}/api/studies/{created['id']}/export", headers=admin).json()
     assert [v["query_id"] for v in exp["votes"]] == [nxt["query_id"]]
     # The next pair is the participant's second one.
