@@ -48,20 +48,14 @@ def _score(path: Path) -> dict:
 
 def select(paths: list[Path], progress=None, jobs: int = 1) -> tuple[Path, list[dict]]:
     """Score every checkpoint (``jobs`` processes); return the best (highest mean validation score) and the table."""
-    if jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import ProcessPoolExecutor
+    from contextlib import nullcontext
 
-        with ProcessPoolExecutor(jobs) as pool:
-            rows = []
-            for row in pool.map(_score, paths):
-                rows.append(row)
-                if progress:
-                    progress(row)
-    else:
-        rows = []
-        for p in paths:
-            rows.append(_score(p))
+    rows = []
+    with ProcessPoolExecutor(jobs) if jobs > 1 else nullcontext() as pool:
+        for row in (pool.map if pool else map)(_score, paths):
+            rows.append(row)
             if progress:
-                progress(rows[-1])
+                progress(row)
     best = max(rows, key=lambda r: r["score"])
     return Path(best["checkpoint"]), rows

@@ -148,11 +148,12 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
         meta = {"name": "fixed-" + cfg.fixed_params if cfg.fixed_params else "adaptable",
                 "updates": counters["updates"], "env_steps": counters["env_steps"],
                 "train_wall_s": round(counters["wall_s"], 1), "fixed_params": cfg.fixed_params}
-        Policy(sac.actor, cfg.net, meta).save(out / "policy.pt")
+        latest = Policy(sac.actor, cfg.net, meta)
+        latest.save(out / "policy.pt")
         if cfg.keep_snapshots:
             (out / "snapshots").mkdir(exist_ok=True)
             stem = out / "snapshots" / f"policy_{counters['updates']:06d}"
-            Policy(sac.actor, cfg.net, meta).save(stem.with_suffix(".pt"))
+            latest.save(stem.with_suffix(".pt"))
             if cfg.actor_average:
                 Policy(sac.actor_avg, cfg.net, {**meta, "averaged": cfg.actor_average}).save(
                     stem.with_name(stem.name + "_avg.pt"))
