@@ -187,6 +187,10 @@ def next_payload(session: Session, read: Session, participant: Participant) -> d
         return {"status": nxt["status"], "message": nxt["message"]}
     q = nxt["query"]
     a, b = svc.sides(q)
+    # The read session's snapshot dates from the token check, before the write session above:
+    # rows committed in between (a validation round's trajectories, by the worker) are not in
+    # it. Ending it makes the reads below see everything the write session saw.
+    read.rollback()
     return {"status": "pair", "query_id": q.id, "kind": q.kind, "iteration": q.iteration,
             "pair_number": nxt["pair_number"], "pairs_this_round": nxt["pairs_this_round"],
             "watch_to_vote": watch, "A": _side(read, a), "B": _side(read, b)}
