@@ -11,7 +11,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 class StudyDefaults(BaseSettings):
     """Defaults of a new study (SPEC §9); each may be overridden per study."""
 
-    model_config = SettingsConfigDict(env_prefix="PREFNAV_STUDY_", extra="ignore")
+    model_config = SettingsConfigDict(env_prefix="PREFNAV_STUDY_", env_file=".env", extra="ignore")
 
     layout: str = "cafe"
     agents: int = 10
