@@ -8,6 +8,7 @@ on validation layouts: procedural maze and room seeds 90001-90004. The training 
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -46,16 +47,41 @@ def _score(path: Path) -> dict:
             "averaged": bool(pol.meta.get("averaged")), **validation_score(pol)}
 
 
-def select(paths: list[Path], progress=None, jobs: int = 1) -> tuple[Path, list[dict]]:
-    """Score every checkpoint (``jobs`` processes); return the best (highest mean validation score) and the table."""
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _read_scores(cache: Path | None) -> dict[str, dict]:
+    if cache is None or not cache.is_file():
+        return {}
+    rows = (json.loads(line) for line in cache.read_text().splitlines() if line.strip())
+    return {r["sha256"]: r for r in rows}
+
+
+def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None = None) -> tuple[Path, list[dict]]:
+    """Score every checkpoint (``jobs`` processes); return the best (highest mean validation score) and the table.
+
+    ``cache``: a JSON-lines file of earlier scores keyed by the checkpoint's SHA-256, so a run's
+    snapshots can be scored while it trains and only new ones are scored later. A score is only
+    valid for the simulator it was measured with: delete the file when ``sim/`` changes.
+    """
     from concurrent.futures import ProcessPoolExecutor
     from contextlib import nullcontext
 
-    rows = []
-    with ProcessPoolExecutor(jobs) if jobs > 1 else nullcontext() as pool:
-        for row in (pool.map if pool else map)(_score, paths):
-            rows.append(row)
+    known = _read_scores(cache)
+    digests = [_sha256(p) for p in paths]
+    todo = {d: p for p, d in zip(paths, digests) if d not in known}  # a file given twice is scored once
+    with ProcessPoolExecutor(jobs) if jobs > 1 and len(todo) > 1 else nullcontext() as pool:
+        for digest, row in zip(todo, (pool.map if pool else map)(_score, todo.values())):
+            row["sha256"] = digest
+            known[digest] = row
+            if cache is not None:
+                with cache.open("a") as f:
+                    f.write(json.dumps(row) + "\n")
             if progress:
                 progress(row)
+    rows = [{**known[d], "checkpoint": str(p)} for p, d in zip(paths, digests)]
     best = max(rows, key=lambda r: r["score"])
     return Path(best["checkpoint"]), rows

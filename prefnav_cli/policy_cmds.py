@@ -67,6 +67,8 @@ def select_checkpoint(
     checkpoints: list[Path] = typer.Argument(..., help="Policy checkpoints (snapshots of one run)."),
     out: Path = typer.Option(..., "--out", help="Where to copy the best one (e.g. policies/checkpoints/adaptable.pt)."),
     jobs: int = typer.Option(1, "--jobs", min=1, help="Processes scoring checkpoints in parallel."),
+    scores: Path = typer.Option(None, "--scores", help="JSON-lines cache of scores by checkpoint SHA-256: "
+                                "only checkpoints not in it are scored, and new scores are appended."),
 ):
     """Pick the best checkpoint by its score on held-out validation layouts (never the evaluation ones)."""
     import json
@@ -77,8 +79,12 @@ def select_checkpoint(
     missing = [str(p) for p in checkpoints if not p.is_file()]
     if missing:
         raise typer.BadParameter(f"no such file: {', '.join(missing)}", param_hint="CHECKPOINTS")
-    best, rows = select(checkpoints, progress=lambda r: typer.echo(json.dumps(r)), jobs=jobs)
+    if scores is not None and scores.is_dir():
+        raise typer.BadParameter(f"{scores} is a directory; give a file", param_hint="--scores")
+    best, rows = select(checkpoints, progress=lambda r: typer.echo(json.dumps(r)), jobs=jobs, cache=scores)
     out.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(best, out)
-    (out.parent / (out.stem + "_selection.json")).write_text(json.dumps({"chosen": str(best), "candidates": rows}, indent=1))
+    (out.parent / (out.stem + "_selection.json")).write_text(json.dumps(
+        {"chosen": str(best), "how": "every candidate scored by policies.select (validation_score): the mean score "
+         "over the 9 Table II w on the validation layouts; the highest is chosen", "candidates": rows}, indent=1))
     typer.echo(f"best: {best} -> {out}")

@@ -41,3 +41,21 @@ def test_select_refuses_a_missing_checkpoint(tmp_path):
     res = CliRunner().invoke(app, ["select", str(tmp_path / "nope.pt"), "--out", str(tmp_path / "best.pt")])
     assert res.exit_code == 2 and "no such file" in res.output
     assert not (tmp_path / "best.pt").exists()
+
+
+def test_select_reuses_cached_scores_and_scores_only_new_checkpoints(tmp_path):
+    cache = tmp_path / "scores.jsonl"
+    first = _checkpoint(tmp_path / "p1.pt", 1)
+    select([first], cache=cache)
+    assert len(cache.read_text().splitlines()) == 1
+    # A cached row is taken as is (its score edited here to prove it is not recomputed) ...
+    row = json.loads(cache.read_text())
+    row["score"] = 1e6
+    cache.write_text(json.dumps(row) + "\n")
+    second = _checkpoint(tmp_path / "p2.pt", 2)
+    chosen, rows = select([first, second], cache=cache)
+    assert chosen == first and rows[0]["score"] == 1e6
+    # ... and only the new checkpoint was scored and appended.
+    lines = [json.loads(x) for x in cache.read_text().splitlines()]
+    assert [x["checkpoint"] for x in lines] == [str(first), str(second)]
+    assert rows[1]["score"] == lines[1]["score"] < 1e6
