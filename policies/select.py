@@ -60,8 +60,19 @@ def _read_scores(cache: Path | None) -> dict[str, dict]:
     return {r["sha256"]: r for r in rows}
 
 
-def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None = None) -> tuple[Path, list[dict]]:
-    """Score every checkpoint (``jobs`` processes); return the best (highest mean validation score) and the table.
+#: A checkpoint that collides more than this per agent per 500 steps on the validation layouts
+#: (mean over the 9 baselines) is not chosen, whatever its score: the issue allows at most 0.1
+#: at every baseline, and a bold policy's score can rise while it starts to hit things.
+MAX_VALIDATION_COLLISIONS = 0.1
+
+
+def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None = None,
+           max_collisions: float = MAX_VALIDATION_COLLISIONS) -> tuple[Path, list[dict]]:
+    """Score every checkpoint (``jobs`` processes); return the best and the table.
+
+    The best is the highest mean validation score among the checkpoints with at most
+    ``max_collisions`` collisions per agent (all of them when none qualifies); each row says
+    whether it was ``eligible``.
 
     ``cache``: a JSON-lines file of earlier scores keyed by the checkpoint's SHA-256, so a run's
     snapshots can be scored while it trains and only new ones are scored later. A score is only
@@ -83,5 +94,8 @@ def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None =
             if progress:
                 progress(row)
     rows = [{**known[d], "checkpoint": str(p)} for p, d in zip(paths, digests)]
-    best = max(rows, key=lambda r: r["score"])
+    for r in rows:
+        r["eligible"] = r["collisions_per_agent"] <= max_collisions
+    best = max((r for r in rows if r["eligible"]), key=lambda r: r["score"], default=None)
+    best = best or max(rows, key=lambda r: r["score"])
     return Path(best["checkpoint"]), rows

@@ -69,22 +69,30 @@ def select_checkpoint(
     jobs: int = typer.Option(1, "--jobs", min=1, help="Processes scoring checkpoints in parallel."),
     scores: Path = typer.Option(None, "--scores", help="JSON-lines cache of scores by checkpoint SHA-256: "
                                 "only checkpoints not in it are scored, and new scores are appended."),
+    max_collisions: float = typer.Option(None, "--max-collisions", min=0.0,
+                                         help="Checkpoints colliding more often (per agent per 500 steps, "
+                                         "validation mean) are not chosen; default 0.1."),
 ):
     """Pick the best checkpoint by its score on held-out validation layouts (never the evaluation ones)."""
     import json
     import shutil
 
-    from policies.select import select
+    from policies.select import MAX_VALIDATION_COLLISIONS, select
 
     missing = [str(p) for p in checkpoints if not p.is_file()]
     if missing:
         raise typer.BadParameter(f"no such file: {', '.join(missing)}", param_hint="CHECKPOINTS")
     if scores is not None and scores.is_dir():
         raise typer.BadParameter(f"{scores} is a directory; give a file", param_hint="--scores")
-    best, rows = select(checkpoints, progress=lambda r: typer.echo(json.dumps(r)), jobs=jobs, cache=scores)
+    limit = MAX_VALIDATION_COLLISIONS if max_collisions is None else max_collisions
+    best, rows = select(checkpoints, progress=lambda r: typer.echo(json.dumps(r)), jobs=jobs, cache=scores,
+                        max_collisions=limit)
+    if not any(r["eligible"] for r in rows):
+        typer.echo(f"warning: every checkpoint collides more than {limit} per agent; choosing on score alone", err=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(best, out)
     (out.parent / (out.stem + "_selection.json")).write_text(json.dumps(
         {"chosen": str(best), "how": "every candidate scored by policies.select (validation_score): the mean score "
-         "over the 9 Table II w on the validation layouts; the highest is chosen", "candidates": rows}, indent=1))
+         f"over the 9 Table II w on the validation layouts; the highest among those with at most {limit} "
+         "collisions per agent is chosen", "candidates": rows}, indent=1))
     typer.echo(f"best: {best} -> {out}")

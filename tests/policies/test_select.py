@@ -59,3 +59,21 @@ def test_select_reuses_cached_scores_and_scores_only_new_checkpoints(tmp_path):
     lines = [json.loads(x) for x in cache.read_text().splitlines()]
     assert [x["checkpoint"] for x in lines] == [str(first), str(second)]
     assert rows[1]["score"] == lines[1]["score"] < 1e6
+
+
+def test_a_colliding_checkpoint_is_not_chosen_whatever_its_score(tmp_path):
+    cache = tmp_path / "scores.jsonl"
+    paths = [_checkpoint(tmp_path / f"p{i}.pt", i) for i in (1, 2)]
+    select(paths, cache=cache)
+    rows = [json.loads(x) for x in cache.read_text().splitlines()]
+    rows[0].update(score=1e6, collisions_per_agent=0.5)  # the top score, but it hits things
+    rows[1].update(score=-1e6, collisions_per_agent=0.05)
+    cache.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    chosen, table = select(paths, cache=cache)
+    assert chosen == paths[1] and [r["eligible"] for r in table] == [False, True]
+    assert select(paths, cache=cache, max_collisions=1.0)[0] == paths[0]
+    # when nothing qualifies, the score decides, and the CLI says so
+    res = CliRunner().invoke(app, ["select", *map(str, paths), "--out", str(tmp_path / "best.pt"),
+                                   "--scores", str(cache), "--max-collisions", "0.01"])
+    assert res.exit_code == 0 and "choosing on score alone" in res.output
+    assert json.loads((tmp_path / "best_selection.json").read_text())["chosen"] == str(paths[0])
