@@ -284,6 +284,9 @@ def run_experiment(out_dir, *, metrics=METRICS, envs=ENVIRONMENTS, trials: int =
                                         "baselines": base, "eval_s": time.perf_counter() - t0})
                 written.append(base_file.name)
             for _, _, metric, method in mine:
+                name = cell_name(metric, env, trial, method)
+                if (cells / name).is_file():
+                    continue  # another process on the same folder finished it meanwhile
                 desc = f"{metric}/{env}/t{trial}/{method}"
 
                 def tick(n, desc=desc):
@@ -295,7 +298,6 @@ def run_experiment(out_dir, *, metrics=METRICS, envs=ENVIRONMENTS, trials: int =
                 cell = run_trial(method, metric, renderer, evaluator, trial, config, progress=tick,
                                  env=env)
                 cell["wall_s"] = time.perf_counter() - t0
-                name = cell_name(metric, env, trial, method)
                 write_json(cells / name, cell)
                 written.append(name)
     return written

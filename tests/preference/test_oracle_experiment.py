@@ -105,6 +105,27 @@ def test_rerun_skips_finished_cells_and_refuses_another_config(tiny_run, structu
                        config=TINY, worlds={"structured": structured_world})
 
 
+def test_a_cell_finished_by_another_process_meanwhile_is_not_run_again(tmp_path, structured_world, monkeypatch):
+    """Two processes may share a folder: a cell that appears while this one works is skipped."""
+    import preference.experiment as experiment
+
+    real, ran = experiment.run_trial, []
+
+    def run_and_let_the_other_process_finish_random(method, metric, *args, **kwargs):
+        ran.append(method)
+        cell = real(method, metric, *args, **kwargs)
+        experiment.write_json(tmp_path / "cells" / experiment.cell_name(metric, "structured", 0, "random"), cell)
+        return cell
+
+    monkeypatch.setattr(experiment, "run_trial", run_and_let_the_other_process_finish_random)
+    written = run_experiment(tmp_path, metrics=["social"], envs=["structured"], trials=1,
+                             methods=["alg2", "random"], controller=ScriptedController(),
+                             controller_id=SCRIPTED, config=TINY, worlds={"structured": structured_world})
+    assert ran == ["alg2"]
+    assert "social__structured__t0__random.json" not in written
+    assert pending(tmp_path, ["social"], ["structured"], 1, ["alg2", "random"]) == []
+
+
 def test_bad_experiment_arguments(tmp_path):
     with pytest.raises(ValueError, match="unknown metric"):
         run_experiment(tmp_path, metrics=["speed"], controller=None, controller_id=SCRIPTED, config=TINY)
