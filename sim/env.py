@@ -488,9 +488,10 @@ class NavEnv:
 
     def _turn_blocked_by_robots(self, new_th, turning, d, dist2) -> np.ndarray:
         """The robot part of :meth:`_turn_blocked`: turning robots whose square at ``new_th``
-        would touch another robot's square, at its current heading or, when that robot turns
-        too, at its new one (two neighbours turning towards each other can each be free alone
-        and still meet; without this both would be reverted as a collision)."""
+        would touch another robot's current square; and, of two neighbours whose turns are each
+        free alone but meet when made together, the one with the higher index (the other turns:
+        holding both would deadlock two robots that keep turning towards each other, and
+        without the test both would be reverted as a collision)."""
         blocked = np.zeros((self.E, self.N), bool)
         close = dist2 < (2 * ROBOT_HALF * math.sqrt(2)) ** 2
         close &= turning[:, :, None]
@@ -498,7 +499,7 @@ class NavEnv:
         if len(e):
             dij, th_i = d[e, i, j], new_th[e, i]
             hit = squares_overlap(dij, self.theta[e, j] - th_i, th_i, ROBOT_HALF - 1e-9)
-            both = turning[e, j] & ~hit
+            both = turning[e, j] & ~hit & (i > j)
             if both.any():
                 hit[both] = squares_overlap(dij[both], new_th[e[both], j[both]] - th_i[both], th_i[both],
                                             ROBOT_HALF - 1e-9)

@@ -139,13 +139,13 @@ def test_turning_into_another_robot_is_held_and_touches_nobody(room_world):
     assert not out.collision[0].any() and env.theta[0, 0] == pytest.approx(W[P.MAX_W] * DT)
 
 
-def test_two_neighbours_turning_towards_each_other_are_both_held(room_world):
+def test_of_two_neighbours_turning_into_each_other_one_turns_and_one_is_held(room_world):
     # 0.54 m apart, the lower robot turning left and the upper one right by 0.1125 rad: alone,
     # either lifts its corner to 0.25 (cos + sin)(0.1125) = 0.2765 m from its centre, short of
     # the other's straight face (0.54 - 0.25 = 0.29 m); together both right-hand corners sit at
     # x = 0.25 (cos - sin)(0.1125) = 0.220 m, the lower one's reaching y = 0.2765 m and the
-    # upper one's down to 0.54 - 0.2765 = 0.2635 m: they would overlap. Both turns are held
-    # (emergency stop), not reverted as a collision. At 0.56 m apart both turn.
+    # upper one's down to 0.54 - 0.2765 = 0.2635 m: they would overlap. Robot 0 turns, robot 1's
+    # turn is held (emergency stop); nobody is reverted as a collision. At 0.56 m both turn.
     env = make_env(room_world, n_agents=2, w=W)
     a = np.stack([action_for(0.0, W[P.MAX_W], W), action_for(0.0, -W[P.MAX_W], W)])[None]
     om0 = np.array([W[P.MAX_W], -W[P.MAX_W]])
@@ -153,9 +153,9 @@ def test_two_neighbours_turning_towards_each_other_are_both_held(room_world):
     place(env, p0, [0.0, 0.0], om=om0)
     out = env.step(a)
     np.testing.assert_array_equal(out.collision[0], [False, False])
-    np.testing.assert_array_equal(out.stop[0], [True, True])
+    assert out.stop[0, 1]
     np.testing.assert_array_equal(env.pos[0], p0)
-    np.testing.assert_array_equal(env.theta[0], [0.0, 0.0])
+    np.testing.assert_allclose(env.theta[0], [W[P.MAX_W] * DT, 0.0])
     assert robots_overlap(env) == 0
     place(env, np.array([[3.0, 4.0], [3.0, 4.56]]), [0.0, 0.0], om=om0)
     out = env.step(a)
