@@ -295,7 +295,7 @@ class NavEnv:
                                         np.concatenate([new_th[e_t, i_t], new_th[e_m, i_m]]))
             blocked[e_t, i_t] = hit[: len(e_t)]
             static_hit[e_m, i_m] = hit[len(e_t):]
-        blocked |= self._turn_blocked_by_robots(new_th, turning, d, dist2)
+        blocked |= self._turn_blocked_by_robots(new_th, turning, d, dist2, held=blocked)
         if blocked.any():
             om_new = np.where(blocked, 0.0, om_new)
             new_th = _wrap(old_th + om_new * DT)
@@ -472,7 +472,7 @@ class NavEnv:
     def _turn_blocked(self, new_th: np.ndarray, clearance: np.ndarray | None = None,
                       d: np.ndarray | None = None, dist2: np.ndarray | None = None) -> np.ndarray:
         """Robots whose square, turned in place to ``new_th``, would touch a segment or another
-        robot's current square: ``(E, N)`` bool (exact tests, near candidates only).
+        robot (:meth:`_turn_blocked_by_robots`): ``(E, N)`` bool (exact tests, near candidates only).
         ``clearance``, ``d``, ``dist2``: of the current poses, computed here when not given."""
         if clearance is None:
             clearance = self._static_clearance(self.pos)
@@ -484,26 +484,32 @@ class NavEnv:
         if near.any():
             e, i = _nonzero(near)
             blocked[e, i] = self._overlaps_static(e, self.pos[e, i], new_th[e, i])
-        return blocked | self._turn_blocked_by_robots(new_th, turning, d, dist2)
+        return blocked | self._turn_blocked_by_robots(new_th, turning, d, dist2, held=blocked)
 
-    def _turn_blocked_by_robots(self, new_th, turning, d, dist2) -> np.ndarray:
+    def _turn_blocked_by_robots(self, new_th, turning, d, dist2, held=None) -> np.ndarray:
         """The robot part of :meth:`_turn_blocked`: turning robots whose square at ``new_th``
         would touch another robot's current square; and, of two neighbours whose turns are each
         free alone but meet when made together, the one with the higher index (the other turns:
         holding both would deadlock two robots that keep turning towards each other, and
-        without the test both would be reverted as a collision)."""
+        without the test both would be reverted as a collision). ``held``: robots whose turn is
+        held already (by a wall); like those blocked here on their own, they keep their heading,
+        so their neighbours are tested against that. A robot held only by this pairwise rule
+        still counts as turning for its other neighbours: that can hold one more turn than
+        needed for a step, never let two squares meet."""
         blocked = np.zeros((self.E, self.N), bool)
         close = dist2 < (2 * ROBOT_HALF * math.sqrt(2)) ** 2
         close &= turning[:, :, None]
         e, i, j = _nonzero(close)
-        if len(e):
-            dij, th_i = d[e, i, j], new_th[e, i]
-            hit = squares_overlap(dij, self.theta[e, j] - th_i, th_i, ROBOT_HALF - 1e-9)
-            both = turning[e, j] & ~hit & (i > j)
-            if both.any():
-                hit[both] = squares_overlap(dij[both], new_th[e[both], j[both]] - th_i[both], th_i[both],
-                                            ROBOT_HALF - 1e-9)
-            blocked[e[hit], i[hit]] = True
+        if len(e) == 0:
+            return blocked
+        dij, th_i = d[e, i, j], new_th[e, i]
+        hit = squares_overlap(dij, self.theta[e, j] - th_i, th_i, ROBOT_HALF - 1e-9)
+        blocked[e[hit], i[hit]] = True
+        alone = blocked if held is None else blocked | held
+        both = np.flatnonzero(~hit & (i > j) & turning[e, j] & ~alone[e, j])
+        if len(both):
+            meet = squares_overlap(dij[both], new_th[e[both], j[both]] - th_i[both], th_i[both], ROBOT_HALF - 1e-9)
+            blocked[e[both[meet]], i[both[meet]]] = True
         return blocked
 
     def _overlaps_static(self, e: np.ndarray, pos: np.ndarray, th: np.ndarray) -> np.ndarray:

@@ -162,3 +162,20 @@ def test_of_two_neighbours_turning_into_each_other_one_turns_and_one_is_held(roo
     assert not out.collision[0].any()
     np.testing.assert_allclose(env.theta[0], [W[P.MAX_W] * DT, -W[P.MAX_W] * DT])
     assert robots_overlap(env) == 0
+
+
+def test_a_turn_is_not_held_for_a_neighbour_turn_that_is_held_itself(room_world):
+    # 0.54 m apart: robot 0 (below) turning left by 1.2 * 0.15 = 0.18 rad would lift its corner
+    # to 0.25 (cos + sin)(0.18) = 0.2907 m, into robot 1's face at 0.29 m: held on its own.
+    # Robot 1 turning right by 0.05 rad is free against robot 0's square as it stays; only
+    # against robot 0's turned square would it meet it. So robot 1 turns.
+    w = P.BASELINES["max_max"]
+    env = make_env(room_world, n_agents=2, w=w)
+    a = np.stack([action_for(0.0, w[P.MAX_W], w), action_for(0.0, -0.05 / DT, w)])[None]
+    p0 = np.array([[3.0, 4.0], [3.0, 4.54]])
+    place(env, p0, [0.0, 0.0], om=np.array([w[P.MAX_W], -0.05 / DT]))
+    out = env.step(a)
+    np.testing.assert_array_equal(out.collision[0], [False, False])
+    assert out.stop[0, 0]
+    np.testing.assert_allclose(env.theta[0], [0.0, -0.05])
+    assert robots_overlap(env) == 0
