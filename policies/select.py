@@ -53,16 +53,29 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+_ROW_FIELDS = ("sha256", "score", "collisions_per_agent")
+
+
 def _read_scores(cache: Path | None) -> dict[str, dict]:
+    """Cached rows by SHA-256. A line that is not a complete row (say, the last one of a
+    process killed while writing) is ignored, so its checkpoint is scored again."""
     if cache is None or not cache.is_file():
         return {}
-    rows = (json.loads(line) for line in cache.read_text().splitlines() if line.strip())
-    return {r["sha256"]: r for r in rows}
+    known = {}
+    for line in cache.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(row, dict) and all(k in row for k in _ROW_FIELDS):
+            known[row["sha256"]] = row
+    return known
 
 
 #: A checkpoint that collides more than this per agent per 500 steps on the validation layouts
-#: (mean over the 9 baselines) is not chosen, whatever its score: the issue allows at most 0.1
-#: at every baseline, and a bold policy's score can rise while it starts to hit things.
+#: (the mean over the 9 baselines and 4 layouts, so one baseline may exceed it) is not chosen,
+#: whatever its score: a bold policy's score can rise while it starts to hit things. (The
+#: issue's limit, 0.1 at every baseline, is checked by ``prefnav evaluate``.)
 MAX_VALIDATION_COLLISIONS = 0.1
 
 
@@ -82,6 +95,9 @@ def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None =
     from contextlib import nullcontext
 
     known = _read_scores(cache)
+    if cache is not None and cache.is_file() and not cache.read_bytes().endswith(b"\n"):
+        with cache.open("a") as f:  # after a torn last line, new rows start on a line of their own
+            f.write("\n")
     digests = [_sha256(p) for p in paths]
     todo = {d: p for p, d in zip(paths, digests) if d not in known}  # a file given twice is scored once
     with ProcessPoolExecutor(jobs) if jobs > 1 and len(todo) > 1 else nullcontext() as pool:

@@ -87,12 +87,13 @@ def select_checkpoint(
     limit = MAX_VALIDATION_COLLISIONS if max_collisions is None else max_collisions
     best, rows = select(checkpoints, progress=lambda r: typer.echo(json.dumps(r)), jobs=jobs, cache=scores,
                         max_collisions=limit)
+    rule = f"the highest among those with at most {limit} collisions per agent is chosen"
     if not any(r["eligible"] for r in rows):
+        rule = f"none has at most {limit} collisions per agent, so the highest score is chosen"
         typer.echo(f"warning: every checkpoint collides more than {limit} per agent; choosing on score alone", err=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(best, out)
     (out.parent / (out.stem + "_selection.json")).write_text(json.dumps(
         {"chosen": str(best), "how": "every candidate scored by policies.select (validation_score): the mean score "
-         f"over the 9 Table II w on the validation layouts; the highest among those with at most {limit} "
-         "collisions per agent is chosen", "candidates": rows}, indent=1))
+         f"over the 9 Table II w on the validation layouts; {rule}", "candidates": rows}, indent=1))
     typer.echo(f"best: {best} -> {out}")

@@ -28,7 +28,8 @@ def test_select_scores_every_candidate_and_copies_the_best(tmp_path):
     table = json.loads((tmp_path / "best_selection.json").read_text())
     rows = table["candidates"]
     assert [r["checkpoint"] for r in rows] == [str(p) for p in paths]
-    best = max(rows, key=lambda r: r["score"])
+    eligible = [r for r in rows if r["eligible"]] or rows
+    best = max(eligible, key=lambda r: r["score"])
     assert table["chosen"] == best["checkpoint"]
     assert (tmp_path / "best.pt").read_bytes() == open(best["checkpoint"], "rb").read()
     assert not any(name in ("cafe", "structured", "unstructured", "mixed") for name, _ in VALIDATION_LAYOUTS)
@@ -50,15 +51,15 @@ def test_select_reuses_cached_scores_and_scores_only_new_checkpoints(tmp_path):
     assert len(cache.read_text().splitlines()) == 1
     # A cached row is taken as is (its score edited here to prove it is not recomputed) ...
     row = json.loads(cache.read_text())
-    row["score"] = 1e6
-    cache.write_text(json.dumps(row) + "\n")
+    row.update(score=1e6, collisions_per_agent=0.0)
+    cache.write_text(json.dumps(row) + "\n" + '{"sha256": "torn')  # and a line cut short
     second = _checkpoint(tmp_path / "p2.pt", 2)
     chosen, rows = select([first, second], cache=cache)
     assert chosen == first and rows[0]["score"] == 1e6
     # ... and only the new checkpoint was scored and appended.
-    lines = [json.loads(x) for x in cache.read_text().splitlines()]
-    assert [x["checkpoint"] for x in lines] == [str(first), str(second)]
-    assert rows[1]["score"] == lines[1]["score"] < 1e6
+    lines = [json.loads(x) for x in cache.read_text().splitlines()[2:]]
+    assert [x["checkpoint"] for x in lines] == [str(second)]
+    assert rows[1]["score"] == lines[0]["score"] < 1e6
 
 
 def test_a_colliding_checkpoint_is_not_chosen_whatever_its_score(tmp_path):
