@@ -23,7 +23,8 @@ Choices where the paper is silent (SPEC "unspecified"), kept consistent everywhe
   It also fires when the commanded turn alone would swing a corner of the square into a
   segment or another robot (checked exactly); then the turn is held too (v = omega = 0).
   Without this, a robot stopped close to a wall "collides" by turning in place, which the
-  paper's rule (linear velocity only) does not prevent.
+  paper's rule (linear velocity only) does not prevent. Of two neighbours whose turns are
+  each free alone but meet together, the higher index is held and the other turns.
 - Collision: if the new pose of a robot overlaps a segment or another robot, it stays at its
   previous pose with v = 0; that is a collision (r_stop too, counted apart from stops).
 - The agent's pose starts each step collision-free, so no robot ever ends a step inside
