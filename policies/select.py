@@ -56,13 +56,11 @@ def _sha256(path: Path) -> str:
 _ROW_FIELDS = ("sha256", "score", "collisions_per_agent")
 
 
-def _read_scores(cache: Path | None) -> dict[str, dict]:
+def _parse_scores(text: str) -> dict[str, dict]:
     """Cached rows by SHA-256. A line that is not a complete row (say, the last one of a
     process killed while writing) is ignored, so its checkpoint is scored again."""
-    if cache is None or not cache.is_file():
-        return {}
     known = {}
-    for line in cache.read_text().splitlines():
+    for line in text.splitlines():
         try:
             row = json.loads(line)
         except ValueError:
@@ -94,8 +92,9 @@ def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None =
     from concurrent.futures import ProcessPoolExecutor
     from contextlib import nullcontext
 
-    known = _read_scores(cache)
-    if cache is not None and cache.is_file() and not cache.read_bytes().endswith(b"\n"):
+    text = cache.read_text() if cache is not None and cache.is_file() else ""
+    known = _parse_scores(text)
+    if text and not text.endswith("\n"):
         with cache.open("a") as f:  # after a torn last line, new rows start on a line of their own
             f.write("\n")
     digests = [_sha256(p) for p in paths]

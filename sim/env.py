@@ -276,16 +276,14 @@ class NavEnv:
         # is held: the robot halts (v = omega = 0) instead of touching. Backing out straight is
         # always possible, so this never traps a robot.
         clearance = self._static_clearance(old_pos)
-        new_th = _wrap(old_th + om_new * DT)
         # Unless a turn is held, the robots move with these velocities: the exact static tests
         # of the turns (current position, new heading) and of the moves (new pose) run as one
         # batch; a held turn redoes its robot's move test below.
         v_move = np.where(stop, 0.0, v_new)
-        mid = old_th + 0.5 * om_new * DT
-        new_pos = old_pos + (v_move * DT)[..., None] * _stack_last([np.cos(mid), np.sin(mid)])
+        new_pos, new_th = _pose_after(old_pos, old_th, v_move, om_new)
         turning = np.abs(_wrap(new_th - old_th)) > 1e-12
         near = turning & (clearance < ROBOT_HALF * math.sqrt(2) + 0.02)
-        cand = clearance < np.abs(v_move) * DT + ROBOT_HALF * math.sqrt(2) + 1e-3
+        cand = _may_touch(clearance, v_move)
         blocked = np.zeros((E, N), bool)
         static_hit = np.zeros((E, N), bool)  # the new pose touches a segment
         e_t, i_t = _nonzero(near)
@@ -299,12 +297,10 @@ class NavEnv:
         blocked |= self._turn_blocked_by_robots(new_th, turning, d, dist2, held=blocked)
         if blocked.any():
             om_new = np.where(blocked, 0.0, om_new)
-            new_th = _wrap(old_th + om_new * DT)
             stop |= blocked
             v_move = np.where(stop, 0.0, v_new)
-            mid = old_th + 0.5 * om_new * DT
-            new_pos = old_pos + (v_move * DT)[..., None] * _stack_last([np.cos(mid), np.sin(mid)])
-            cand = clearance < np.abs(v_move) * DT + ROBOT_HALF * math.sqrt(2) + 1e-3
+            new_pos, new_th = _pose_after(old_pos, old_th, v_move, om_new)
+            cand = _may_touch(clearance, v_move)
             static_hit &= ~blocked
             e, i = _nonzero(cand & blocked)
             if len(e):
@@ -718,6 +714,18 @@ def _goal_sequences(groups, rng, n_agents: int) -> np.ndarray:
         mask = which == k
         out[mask] = np.asarray(g)[rng.integers(len(g), size=mask.sum())]
     return out
+
+
+def _pose_after(pos: np.ndarray, th: np.ndarray, v: np.ndarray, om: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose after one step at ``(v, om)``: the move follows the mid-step heading."""
+    mid = th + 0.5 * om * DT
+    return pos + (v * DT)[..., None] * _stack_last([np.cos(mid), np.sin(mid)]), _wrap(th + om * DT)
+
+
+def _may_touch(clearance: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Robots whose square, moving at ``v`` for a step, may reach a segment (``clearance``:
+    :meth:`NavEnv._static_clearance` of the current positions): the exact test's candidates."""
+    return clearance < np.abs(v) * DT + ROBOT_HALF * math.sqrt(2) + 1e-3
 
 
 def _stack_last(arrays) -> np.ndarray:
