@@ -83,14 +83,18 @@ class Database:
     def __init__(self, url: str):
         self.url = url
         self.engine = make_engine(url)
-        self.read_engine = make_engine(url, immediate=False) if url.startswith("sqlite") else self.engine
+        # Reads get their own pool on every database. A request holds its read connection (the
+        # token check) while it waits for a write one; with one shared pool, enough concurrent
+        # requests each holding a read connection exhaust it and all wait for each other until
+        # the pool times out (seen on PostgreSQL with 20 simultaneous votes). With two pools no
+        # request holding a write connection ever waits for a read one, so they only queue.
+        self.read_engine = make_engine(url, immediate=False)
         self.sessions = sessionmaker(self.engine, expire_on_commit=False)
         self.read_sessions = sessionmaker(self.read_engine, expire_on_commit=False)
 
     def dispose(self) -> None:
         self.engine.dispose()
-        if self.read_engine is not self.engine:
-            self.read_engine.dispose()
+        self.read_engine.dispose()
 
     @contextmanager
     def read_session(self):

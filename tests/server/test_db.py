@@ -60,3 +60,13 @@ def test_reads_do_not_take_the_write_lock(db):
         with db.read_session() as r:  # a reader still gets through (WAL snapshot)
             assert r.execute(text("SELECT count(*) FROM t")).scalar() == 0
     assert not db.engine.write_lock.locked()
+
+
+@pytest.mark.parametrize("url", ["sqlite:///{tmp}/x.db", "postgresql+psycopg://u:p@127.0.0.1:1/none"])
+def test_reads_and_writes_never_share_a_connection_pool(url, tmp_path):
+    # No connection is made here: engines connect lazily.
+    d = Database(url.format(tmp=tmp_path))
+    try:
+        assert d.read_engine is not d.engine and d.read_engine.pool is not d.engine.pool
+    finally:
+        d.dispose()
