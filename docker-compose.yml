@@ -10,13 +10,16 @@ services:
       PREFNAV_DATA_DIR: /data
       PREFNAV_HOST: 0.0.0.0
       PREFNAV_PORT: "8000"
-      PREFNAV_VISER_PORT: "8080"
+      # The viewer listens on the host's port inside the container too: the pages tell
+      # browsers the viewer's own port, so the two must be the same number.
+      PREFNAV_VISER_PORT: ${PREFNAV_VISER_PORT:-8080}
+      PREFNAV_VISER_PUBLIC_URL: ${PREFNAV_VISER_PUBLIC_URL:-}
       PREFNAV_DATABASE_URL: ${PREFNAV_DATABASE_URL:-}
       PREFNAV_ADMIN_TOKEN: ${PREFNAV_ADMIN_TOKEN:-}
       PREFNAV_PUBLIC_URL: ${PREFNAV_PUBLIC_URL:-http://localhost:8000}
     ports:
       - "${PREFNAV_PORT:-8000}:8000"
-      - "${PREFNAV_VISER_PORT:-8080}:8080"
+      - "${PREFNAV_VISER_PORT:-8080}:${PREFNAV_VISER_PORT:-8080}"
     volumes:
       - prefnav-data:/data
     restart: unless-stopped

@@ -28,8 +28,14 @@ def serve(
     from server.models import Study
     from server.services import create_study
 
+    from server.migrate import DatabaseUnreachable
+
     settings = _settings(host=host, port=port)
-    app_ = create_app(settings)
+    try:
+        app_ = create_app(settings)
+    except DatabaseUnreachable as exc:
+        typer.echo(f"prefnav serve: {exc}", err=True)
+        raise typer.Exit(1) from None
     if demo:
         with app_.state.db.session() as s:
             if s.scalars(select(Study)).first() is None:

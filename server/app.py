@@ -13,7 +13,7 @@ from server.api import router
 from server.config import Settings, get_settings
 from server.db import Database
 from server.errors import ServiceError
-from server.migrate import upgrade
+from server.migrate import upgrade, wait_for_database
 from server.pages import install_log_masking, mount_static
 from server.pages import router as pages_router
 from server.render import Renderer
@@ -29,6 +29,9 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
     if start_worker is None:
         start_worker = settings.run_worker
     settings.data_dir.mkdir(parents=True, exist_ok=True)
+    failures = wait_for_database(settings.url, settings.db_wait_s)
+    if failures:
+        log.info("database accepted a connection after %d refused attempts", failures)
     upgrade(settings.url)
     db = Database(settings.url)
     with db.session() as s:

@@ -26,6 +26,7 @@ class Settings(BaseSettings):
 
     data_dir: Path = Field(Path("data"), description="Where the SQLite file and logs live.")
     database_url: str | None = Field(None, description="Any SQLAlchemy URL; default sqlite:///DATA_DIR/prefnav.db")
+    db_wait_s: float = Field(30.0, ge=0, description="How long the server waits at start for the database to accept a connection.")
     admin_token: str | None = Field(None, description="Experimenter token; generated and printed once if unset.")
     host: str = "127.0.0.1"
     port: int = 8000

@@ -37,11 +37,23 @@ def test_compose_has_app_volume_ports_and_postgres_profile():
     c = _compose()
     app = c["services"]["app"]
     assert any(str(v).startswith("prefnav-data:") for v in app["volumes"]) and "prefnav-data" in c["volumes"]
-    assert {p.split(":")[-1] for p in app["ports"]} == {"8000", "8080"}
+    ports = [_interpolate(p) for p in app["ports"]]
+    assert ports == ["8000:8000", "8080:8080"]
+    # The pages tell browsers the viewer's own port: with another host port in .env, the
+    # container's viewer must listen on that same port.
+    other = {"PREFNAV_VISER_PORT": "9191"}
+    assert _interpolate(app["ports"][1], other) == "9191:9191"
+    assert _interpolate(app["environment"]["PREFNAV_VISER_PORT"], other) == "9191"
     assert c["services"]["postgres"]["profiles"] == ["postgres"]
     env_example = (ROOT / ".env.example").read_text()
-    for key in ("PREFNAV_DATABASE_URL", "PREFNAV_ADMIN_TOKEN", "PREFNAV_PUBLIC_URL"):
+    for key in ("PREFNAV_DATABASE_URL", "PREFNAV_ADMIN_TOKEN", "PREFNAV_PUBLIC_URL", "PREFNAV_VISER_PUBLIC_URL"):
         assert key in env_example and key in json.dumps(app["environment"])
+
+
+def _interpolate(value: str, env: dict | None = None) -> str:
+    """Compose's ``${VAR:-default}`` substitution (the only form the file uses)."""
+    env = env or {}
+    return re.sub(r"\$\{(\w+):-([^}]*)\}", lambda m: env.get(m.group(1)) or m.group(2), str(value))
 
 
 def _readme_main_command() -> str:
