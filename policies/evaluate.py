@@ -25,6 +25,12 @@ N_AGENTS, STEPS = 5, 500
 EVAL_SEED = 2020  #: env seed of every evaluation rollout
 RANDOM_W_SEED = 7  #: the 20 random w of the adaptation table
 N_RANDOM_W = 20
+#: The speed sweep: w_maxV on a grid, one line per Table II reward part, the other motion
+#: numbers at Table II's mid. With the penalties held fixed it shows whether speed follows
+#: w_maxV at all, which the 20 random w (penalties varying too) cannot separate.
+SWEEP_MAX_V = np.linspace(P.LOW[P.MAX_V], P.HIGH[P.MAX_V], 8)
+SWEEP_REWARD_PARTS = ("min", "mid", "max")
+SWEEP_COLUMNS = ["mean_speed", "stops_per_agent", "waypoints_per_agent", "collisions_per_agent"]
 ADAPT_COLUMNS = ["mean_speed", "mean_abs_angular", "waypoints_per_agent", "stops_per_agent",
                  "collisions_per_agent", "mean_t_social", "min_t_social"]
 
@@ -35,28 +41,46 @@ class Evaluation:
     collisions: dict  # env -> baseline -> collisions per agent (policy)
     adaptation: list[dict]  # one row per w (physical w + measured columns)
     correlations: dict
+    sweep: list[dict]  # one row per controller x reward part x w_maxV (mean over environments)
 
 
-def _run(world, controller, W):
-    return [summary(t) for t in rollout(world, controller, W, n_agents=N_AGENTS, steps=STEPS, seed=EVAL_SEED)]
+def sweep_params() -> tuple[list[str], np.ndarray]:
+    """``(reward part per row, W)`` of the speed sweep."""
+    parts, rows = [], []
+    for part in SWEEP_REWARD_PARTS:
+        for v in SWEEP_MAX_V:
+            w = P.BASELINES[f"{part}_mid"].copy()
+            w[P.MAX_V] = v
+            parts.append(part)
+            rows.append(w)
+    return parts, np.stack(rows)
 
 
-def evaluate(policy, progress=None) -> Evaluation:
+def _run(world, controller, W, steps=STEPS):
+    return [summary(t) for t in rollout(world, controller, W, n_agents=N_AGENTS, steps=steps, seed=EVAL_SEED)]
+
+
+def evaluate(policy, progress=None, *, envs=EVALUATION_LAYOUTS, steps: int = STEPS) -> Evaluation:
+    """The SPEC §6 evaluation (``envs`` and ``steps`` are for tests; the report uses the defaults)."""
     names = list(P.BASELINES)
     W_base = np.stack([P.BASELINES[n] for n in names])
     W_rand = P.sample(np.random.default_rng(RANDOM_W_SEED), N_RANDOM_W)
     W_all = np.concatenate([W_base, W_rand])
+    sweep_parts, W_sweep = sweep_params()
     table3, collisions = {}, {}
-    per_env = []
+    per_env, sweep_env = [], []
     scripted = ScriptedController()
-    for env_name in EVALUATION_LAYOUTS:
+    for env_name in envs:
         world = World.named(env_name)
-        pol = _run(world, policy, W_all)
-        scr = _run(world, scripted, W_base)
+        pol = _run(world, policy, np.concatenate([W_all, W_sweep]), steps)
+        pol, pol_sweep = pol[:len(W_all)], pol[len(W_all):]
+        scr = _run(world, scripted, np.concatenate([W_base, W_sweep]), steps)
+        scr, scr_sweep = scr[:len(W_base)], scr[len(W_base):]
         table3[env_name] = {"policy": {n: s["score"] for n, s in zip(names, pol)},
                             "scripted": {n: s["score"] for n, s in zip(names, scr)}}
         collisions[env_name] = {n: s["collisions_per_agent"] for n, s in zip(names, pol)}
         per_env.append(pol)
+        sweep_env.append({"policy": pol_sweep, "scripted": scr_sweep})
         if progress:
             progress(env_name)
     rows = []
@@ -76,7 +100,19 @@ def evaluate(policy, progress=None) -> Evaluation:
                                                    [r["mean_t_social"] for r in social])[0]) if len(social) > 2 else float("nan"),
         "n_social_w": len(social),
     }
-    return Evaluation(table3, collisions, rows, corr)
+    sweep = []
+    for ctl in ("policy", "scripted"):
+        for k, (part, w) in enumerate(zip(sweep_parts, W_sweep)):
+            row = {"controller": ctl, "reward_part": part, "w_maxV": float(w[P.MAX_V])}
+            row.update({c: float(np.mean([e[ctl][k][c] for e in sweep_env])) for c in SWEEP_COLUMNS})
+            sweep.append(row)
+    fixed = {}
+    for part in SWEEP_REWARD_PARTS:
+        speed = [r["mean_speed"] for r in sweep if r["controller"] == "policy" and r["reward_part"] == part]
+        # None (not NaN, which JSON lacks) when the speed does not move at all along the line.
+        fixed[part] = float(spearmanr(SWEEP_MAX_V, speed)[0]) if np.ptp(speed) > 0 else None
+    corr["maxV_vs_speed_fixed_reward"] = fixed
+    return Evaluation(table3, collisions, rows, corr, sweep)
 
 
 def wins(ev: Evaluation) -> dict[str, int]:
@@ -121,11 +157,34 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
               f"- w_maxV vs mean speed: {c['maxV_vs_speed']:.3f} (target >= 0.9)",
               f"- w_maxW vs mean |omega|: {c['maxW_vs_abs_angular']:.3f} (target >= 0.7)",
               f"- w_socialLimit vs mean t_social, {c['n_social_w']} w with w_social < -0.5: "
-              f"{c['socialLimit_vs_t_social']:.3f} (target >= 0.5)", ""]
+              f"{c['socialLimit_vs_t_social']:.3f} (target >= 0.5)", "",
+              "## Speed sweep: w_maxV on a grid with the penalties held fixed", "",
+              "The reward part of Table II (w_stop, w_socialLimit, w_social) is fixed per line, the other "
+              f"motion numbers are Table II's mid; mean over the {len(ev.table3)} environments. Mean speed, "
+              "policy / scripted controller (stops per agent in brackets):", "",
+              "| w_maxV | " + " | ".join(f"reward {p}" for p in SWEEP_REWARD_PARTS) + " |",
+              "|---" * (1 + len(SWEEP_REWARD_PARTS)) + "|"]
+    by = {(r["controller"], r["reward_part"], round(r["w_maxV"], 6)): r for r in ev.sweep}
+    for v in SWEEP_MAX_V:
+        cells = []
+        for part in SWEEP_REWARD_PARTS:
+            a, b = by[("policy", part, round(float(v), 6))], by[("scripted", part, round(float(v), 6))]
+            cells.append(f"{a['mean_speed']:.2f} ({a['stops_per_agent']:.1f}) / {b['mean_speed']:.2f} ({b['stops_per_agent']:.1f})")
+        lines.append(f"| {v:.2f} | " + " | ".join(cells) + " |")
+    fixed = c["maxV_vs_speed_fixed_reward"]
+    lines += ["", "Spearman(w_maxV, policy's mean speed) along each line: "
+              + ", ".join(f"reward {p} " + ("— (constant speed)" if fixed[p] is None else f"{fixed[p]:.3f}")
+                          for p in SWEEP_REWARD_PARTS), ""]
     (out / "evaluation.md").write_text("\n".join(lines))
     (out / "evaluation.json").write_text(json.dumps({"table3": ev.table3, "wins": w, "collisions": ev.collisions,
-                                                      "correlations": c, "adaptation": ev.adaptation}, indent=1))
+                                                      "correlations": c, "adaptation": ev.adaptation,
+                                                      "speed_sweep": ev.sweep}, indent=1))
+    with (out / "speed_sweep.csv").open("w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=list(ev.sweep[0]))
+        wr.writeheader()
+        wr.writerows(ev.sweep)
     _figure(ev, out / "evaluation.png")
+    _sweep_figure(ev, out / "speed_sweep.png")
 
 
 def _figure(ev: Evaluation, path: Path) -> None:
@@ -156,6 +215,34 @@ def _figure(ev: Evaluation, path: Path) -> None:
         ax.set_ylabel(lb)
         ax.grid(alpha=0.3)
     fig.suptitle("Table III scores (top) and adaptation to w over 20 random parameters (bottom)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _sweep_figure(ev: Evaluation, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for k, part in enumerate(SWEEP_REWARD_PARTS):
+        for ctl, style in (("policy", "-o"), ("scripted", ":s")):
+            rows = [r for r in ev.sweep if r["controller"] == ctl and r["reward_part"] == part]
+            x = [r["w_maxV"] for r in rows]
+            axes[0].plot(x, [r["mean_speed"] for r in rows], style, color=f"C{k}", ms=4,
+                         label=f"{ctl}, reward {part}")
+            axes[1].plot(x, [r["stops_per_agent"] for r in rows], style, color=f"C{k}", ms=4)
+    lim = [SWEEP_MAX_V[0], SWEEP_MAX_V[-1]]
+    axes[0].plot(lim, lim, color="0.6", lw=0.8, label="mean speed = w_maxV")
+    axes[0].set_ylabel("mean speed (m/s)")
+    axes[1].set_ylabel("emergency stops per agent")
+    for ax in axes:
+        ax.set_xlabel("w_maxV (m/s); other motion numbers Table II mid")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"Speed sweep, mean over {', '.join(ev.table3)} ({N_AGENTS} agents, env seed {EVAL_SEED})")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -127,13 +127,18 @@ def baselines_name(env: str, trial: int) -> str:
     return f"baselines__{env}__t{int(trial)}.json"
 
 
-def write_json(path: Path, data) -> None:
-    """Write ``data`` as JSON atomically (a per-process temporary file, then a rename), so
-    several processes may share one output directory and a stopped run leaves no torn file."""
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` atomically (a per-process temporary file, then a rename), so several
+    processes may share one output directory and a stopped run leaves no torn file."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
+    tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def write_json(path: Path, data) -> None:
+    """Write ``data`` as JSON atomically (:func:`write_text`)."""
+    write_text(path, json.dumps(data, indent=1))
 
 
 # ---------------------------------------------------------------------- one cell
@@ -189,10 +194,19 @@ def run_trial(method: str, metric: str, renderer: PairRenderer, evaluator: Metri
         })
         if progress is not None:
             progress(1)
-    return {"format": CELL_FORMAT, "version": VERSION, "metric": metric, "env": env or renderer.layout,
+    cell = {"format": CELL_FORMAT, "version": VERSION, "metric": metric, "env": env or renderer.layout,
             "trial": int(trial), "method": method, "query_seeds":
                 [query_seed(trial, it) for it in range(config.iterations)],
             "eval_seeds": list(evaluator.seeds), "iterations": rows}
+    if hasattr(strategy, "candidates"):
+        # Whether a shortfall is in what the method collected or in how it ranked it: every
+        # w it could have returned at the end, its own score and its metric on the fresh seeds.
+        t0 = time.perf_counter()
+        W, score = strategy.candidates()
+        cell["final_candidates"] = {"w": W.tolist(), "score": np.asarray(score, float).tolist(),
+                                    "metric": evaluator.metric(W, metric).tolist(),
+                                    "eval_s": time.perf_counter() - t0}
+    return cell
 
 
 # ---------------------------------------------------------------------- the grid
@@ -224,11 +238,25 @@ def check_run(out_dir, config: ExperimentConfig, controller_id: dict) -> None:
         write_json(run_file, mine)
 
 
+def cell_is_current(path: Path) -> bool:
+    """Whether a finished cell file was made by this code: an Algorithm 2 cell without
+    ``final_candidates`` predates the rule that the last W_new is not returned, and is run
+    again rather than reported beside new ones."""
+    if not path.is_file():
+        return False
+    if path.name.endswith("__alg2.json"):
+        try:
+            return "final_candidates" in json.loads(path.read_text())
+        except ValueError:
+            return False
+    return True
+
+
 def pending(out_dir, metrics, envs, trials: int, methods) -> list[tuple[str, int, str, str]]:
-    """The cells of the plan that ``out_dir`` does not have yet."""
+    """The cells of the plan that ``out_dir`` does not have yet (or has from older code)."""
     cells = Path(out_dir) / "cells"
     return [c for c in plan(metrics, envs, trials, methods)
-            if not (cells / cell_name(c[2], c[0], c[1], c[3])).is_file()]
+            if not cell_is_current(cells / cell_name(c[2], c[0], c[1], c[3]))]
 
 
 def run_experiment(out_dir, *, metrics=METRICS, envs=ENVIRONMENTS, trials: int = 3,
@@ -285,7 +313,7 @@ def run_experiment(out_dir, *, metrics=METRICS, envs=ENVIRONMENTS, trials: int =
                 written.append(base_file.name)
             for _, _, metric, method in mine:
                 name = cell_name(metric, env, trial, method)
-                if (cells / name).is_file():
+                if cell_is_current(cells / name):
                     continue  # another process on the same folder finished it meanwhile
                 desc = f"{metric}/{env}/t{trial}/{method}"
 

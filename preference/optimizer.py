@@ -10,7 +10,10 @@ The driver the server (and the oracle experiment) talks to. One iteration:
 
 Initially D_params and D_preference are empty and W_new is N_query uniform samples, so
 iteration 0's queries pair random parameters (the untrained net's scores order them
-arbitrarily). ``best()`` is the member of D_params with the highest mu.
+arbitrarily). ``best()`` is the member of D_params with the highest mu, leaving out the W_new
+that the latest ``advance()`` drew: they join D_params here at once (step 1 of the next
+iteration), but in the paper's loop the last W_new never joins before the return, and its
+w_best comes "from the collected dataset".
 
 The posterior at each iteration is represented by one fixed set of N_forward weight samples
 (a seed drawn when the net changes): mu and UCB over D_params, over the N_sample candidates
@@ -184,12 +187,20 @@ class PreferenceOptimizer:
         self._start_iteration(candidates[top_indices(ucb, c.n_query)])
 
     def best(self) -> np.ndarray:
-        """The member of D_params with the highest posterior mean mu, ``(7,)``."""
-        return self._d_params[int(np.argmax(self._now.mu))].copy()
+        """The member of :attr:`collected_params` with the highest posterior mean mu, ``(7,)``.
+
+        Algorithm 2 returns the highest-mu w of D_params at the end of its loop, where the
+        last W_new has not joined D_params; the paper picks w_best "from the collected
+        dataset". So the W_new that the latest :meth:`advance` drew for the next iteration
+        are not candidates: no query of theirs has been shown yet.
+        """
+        n = self._n_collected
+        return self._d_params[int(np.argmax(self._now.mu[:n]))].copy()
 
     def top(self, k: int) -> np.ndarray:
-        """The ``k`` members of D_params with the highest mu, best first, ``(k, 7)``."""
-        return self._d_params[top_indices(self._now.mu, k)].copy()
+        """The ``k`` members of :attr:`collected_params` with the highest mu, best first, ``(k, 7)``."""
+        n = self._n_collected
+        return self._d_params[top_indices(self._now.mu[:n], k)].copy()
 
     def mean_std(self, W) -> tuple[np.ndarray, np.ndarray]:
         """mu and sigma of f at ``W: (n, 7)`` under the current posterior's samples."""
@@ -200,6 +211,24 @@ class PreferenceOptimizer:
     def d_params(self) -> np.ndarray:
         """``(m, 7)`` every w that has been proposed so far (D_params)."""
         return self._d_params.copy()
+
+    @property
+    def collected_params(self) -> np.ndarray:
+        """D_params without the W_new drawn by the latest :meth:`advance` (all of D_params,
+        the initial uniform draw, before the first one). Not every member has been in a query:
+        queries come from W_mean and W_UCB only."""
+        return self._d_params[:self._n_collected].copy()
+
+    @property
+    def collected_mu(self) -> np.ndarray:
+        """mu of :attr:`collected_params` under the current posterior (what :meth:`best` ranks)."""
+        return self._now.mu[:self._n_collected].copy()
+
+    @property
+    def _n_collected(self) -> int:
+        # Every advance() appends exactly n_query W_new; before the first one the initial
+        # W_new are all there is.
+        return len(self._d_params) if self.iteration == 0 else len(self._d_params) - self.config.n_query
 
     @property
     def preferences(self) -> tuple[np.ndarray, np.ndarray]:
@@ -267,6 +296,9 @@ class PreferenceOptimizer:
             queries = np.asarray(state["queries"], dtype=np.float64)
             mu = np.asarray(state["mu"], dtype=np.float64)
             ucb = np.asarray(state["ucb"], dtype=np.float64)
+            if len(d_params) != config.n_query * (int(state["iteration"]) + 1):
+                raise StateError(f"optimizer state has {len(d_params)} members of D_params at iteration "
+                                 f"{state['iteration']}; every iteration adds n_query = {config.n_query}")
             if (win.shape != lose.shape or mu.shape != (len(d_params),)
                     or ucb.shape != mu.shape or queries.shape != (config.n_query, 2, navparams.DIM)):
                 raise StateError("optimizer state arrays do not fit together")

@@ -11,8 +11,9 @@ import os
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
-from .experiment import CELL_FORMAT, ENVIRONMENTS, RUN_FORMAT, VERSION, write_json
+from .experiment import CELL_FORMAT, ENVIRONMENTS, RUN_FORMAT, VERSION, write_json, write_text
 from .oracle import METRICS
 from .search import METHODS
 
@@ -85,6 +86,19 @@ def summarize(run: dict, cells: list[dict], baselines: list[dict]) -> dict:
                     "compute_s_per_iteration_sd": _sd(compute.ravel()),
                     "final_top1_w": [c["iterations"][n_it - 1]["top1_w"] for c in runs],
                 }
+                diag = [c["final_candidates"] for c in runs if "final_candidates" in c]
+                if diag:
+                    best_c = [float(np.max(d["metric"])) for d in diag]
+                    # None when either side is constant (e.g. every candidate has social 0).
+                    rho = [float(spearmanr(d["score"], d["metric"]).statistic)
+                           if np.ptp(d["score"]) > 0 and np.ptp(d["metric"]) > 0 else None for d in diag]
+                    entry["methods"][method]["candidates"] = {
+                        "n": [len(d["metric"]) for d in diag],
+                        "best_mean": float(np.mean(best_c)), "best_sd": _sd(best_c), "best": best_c,
+                        "spearman_score_metric": rho,
+                        "top1_rank": [int(1 + np.sum(np.asarray(d["metric"]) > d["metric"][int(np.argmax(d["score"]))]))
+                                      for d in diag],
+                    }
             summary.setdefault(metric, {})[env] = entry
     return {"format": RESULTS_FORMAT, "version": VERSION, "config": run["config"],
             "controller": run["controller"], "metrics": metrics, "envs": envs, "methods": methods,
@@ -117,6 +131,11 @@ def checks(summary: dict) -> dict:
                >= x["best_baseline"]["mean"]]
     out["alg2_ge_best_baseline"] = {"count": len(ge_base), "of": sum("best_baseline" in x for _, _, x in alg),
                                     "cells": ge_base}
+    with_c = [(m, e, x) for m, e, x in alg if "candidates" in x["methods"]["alg2"] and "best_baseline" in x]
+    if with_c:
+        ge_c = [f"{m}/{e}" for m, e, x in with_c
+                if x["methods"]["alg2"]["candidates"]["best_mean"] >= x["best_baseline"]["mean"]]
+        out["alg2_candidates_ge_best_baseline"] = {"count": len(ge_c), "of": len(with_c), "cells": ge_c}
     for other in ("random", "pairwisegp"):
         both = [(m, e, x) for m, e, x in alg if other in x["methods"]
                 and budget in x["methods"][other]["queries"]]
@@ -166,11 +185,41 @@ def table_markdown(results: dict) -> str:
                 lines.append(f"| {metric} | {env} | {LABELS.get(method, method)} (n={len(me['trials'])}) | "
                              + " | ".join(_fmt(_at(me, b)) for b in budgets)
                              + f" | {me['compute_s_per_iteration']:.2f} |")
+    diag = [(metric, env, method, me["candidates"], x.get("best_baseline"))
+            for metric, by_env in summary.items() for env, x in by_env.items()
+            for method, me in x["methods"].items() if "candidates" in me]
+    if diag:
+        lines += ["", "What the method could have returned at the end: the w it ranks (for Algorithm 2 "
+                  "D_params without the last W_new, by mu), each scored on the same fresh seeds. "
+                  "*best candidate*: the highest metric among them (mean ± sd over the trials that kept "
+                  "their candidates); the maximum of ~100 noisy scores is biased upwards, so it is an "
+                  "optimistic bound on what a perfect ranking would have returned. *top-1 rank*: where "
+                  "the w it returned stands among them by metric (1 = the best); *Spearman*: its score "
+                  "against the metric over them.", "",
+                  "| metric | env | method | candidates | best candidate (n) | best baseline | top-1 rank per trial | "
+                  "Spearman(score, metric) per trial |", "|---|---|---|---|---|---|---|---|"]
+        for metric, env, method, c, bb in diag:
+            counts = sorted(set(c["n"]))
+            lines.append(f"| {metric} | {env} | {LABELS.get(method, method)} | "
+                         f"{'-'.join(str(n) for n in (counts[0], counts[-1]) if len(counts) > 1) or counts[0]} | "
+                         f"{c['best_mean']:.1f} ± {c['best_sd']:.1f} ({len(c['n'])}) | "
+                         + (f"{bb['mean']:.1f} |" if bb else "— |")
+                         + " " + ", ".join(str(r) for r in c["top1_rank"]) + " | "
+                         + ", ".join("—" if r is None else f"{r:.2f}" for r in c["spearman_score_metric"]) + " |")
+    old_rule = sum(c["method"] == "alg2" and "final_candidates" not in c for c in results["cells"])
+    if old_rule:
+        lines += ["", f"{old_rule} Algorithm 2 cells predate the rule that the W_new drawn after the last "
+                  "votes is not returned (their top-1 could be such an unshown w); `prefnav oracle` on this "
+                  "folder runs them again."]
     ch = results.get("checks") or {}
     if ch:
         lines += ["", f"At {ch['budget']} queries:"]
         b = ch["alg2_ge_best_baseline"]
         lines.append(f"- Algorithm 2's top-1 ≥ the best baseline in {b['count']} of {b['of']} cells.")
+        if "alg2_candidates_ge_best_baseline" in ch:
+            c = ch["alg2_candidates_ge_best_baseline"]
+            lines.append(f"- Algorithm 2's best candidate (the best w it could have returned; an optimistic "
+                         f"bound) ≥ the best baseline in {c['count']} of {c['of']} cells.")
         for other in ("random", "pairwisegp"):
             if f"alg2_ge_{other}" in ch:
                 o = ch[f"alg2_ge_{other}"]
@@ -234,9 +283,7 @@ def write_report(out_dir) -> dict:
     out = Path(out_dir)
     results = summarize(*load_cells(out))
     write_json(out / "results.json", results)
-    table = out / f".table.md.{os.getpid()}.tmp"
-    table.write_text(table_markdown(results))
-    os.replace(table, out / "table.md")
+    write_text(out / "table.md", table_markdown(results))
     if results["summary"]:
         png = out / f".figure.{os.getpid()}.tmp.png"
         figure(results, png)

@@ -81,6 +81,10 @@ class Algorithm2:
     def top(self, k: int) -> np.ndarray:
         return self.optimizer.top(k)
 
+    def candidates(self) -> tuple[np.ndarray, np.ndarray]:
+        """What :meth:`top` ranks: D_params without the latest W_new, and their mu."""
+        return self.optimizer.collected_params, self.optimizer.collected_mu
+
 
 class RandomSearch:
     """Random pairs of uniform w; the best is the BT maximum-likelihood winner among them."""

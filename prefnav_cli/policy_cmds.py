@@ -41,7 +41,7 @@ def train(
 
 @app.command()
 def evaluate(
-    out: Path = typer.Option(..., "--out", help="Directory for evaluation.md/json, table3.csv, adaptation.csv, evaluation.png."),
+    out: Path = typer.Option(..., "--out", help="Directory for evaluation.md/json, table3.csv, adaptation.csv, speed_sweep.csv, evaluation.png, speed_sweep.png."),
     policy: Optional[Path] = typer.Option(None, "--policy", help="Policy checkpoint (default: the shipped policies/checkpoints/adaptable.pt)."),
 ):
     """Table III scores against the scripted controller and the adaptation table (SPEC §6)."""

@@ -176,3 +176,66 @@ def oracle(
         if "alg2_ge_pairwisegp" in ch:
             line += f"; >= PairwiseGP in {ch['alg2_ge_pairwisegp']['count']}/{ch['alg2_ge_pairwisegp']['of']}"
         typer.echo(line)
+
+
+@app.command()
+def landscape(
+    out: Annotated[Path, typer.Option("--out", help="Directory for <env>.npz, landscape.json/.md/.png.")],
+    env: Annotated[str, typer.Option("--env", callback=_env_cb,
+                                     help="structured, unstructured, mixed (comma list) or all.")] = "all",
+    samples: Annotated[int, typer.Option("--samples", min=1, help="Uniform w per environment.")] = 2000,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the uniform draws.")] = 0,
+    trial: Annotated[int, typer.Option("--trial", min=0,
+                                       help="Render on the fresh evaluation seeds of this oracle trial.")] = 0,
+    eval_seeds: Annotated[int, typer.Option("--eval-seeds", min=1, help="How many of them.")] = 3,
+    results: Annotated[Optional[Path], typer.Option(
+        "--results", help="An oracle-experiment folder: place its methods' final top-1 w too.")] = None,
+    controller: Annotated[Optional[str], typer.Option(
+        "--controller", callback=_controller_cb,
+        help="policy or scripted; default: policy when the checkpoint exists, else scripted.")] = None,
+    policy: Annotated[Optional[Path], typer.Option(
+        "--policy", help="Policy checkpoint (default: policies/checkpoints/adaptable.pt).")] = None,
+    agents: Annotated[int, typer.Option("--agents", min=1, help="Agents per environment (SPEC §8: 5).")] = 5,
+    steps: Annotated[int, typer.Option("--steps", min=1, help="Steps per trajectory (SPEC §8: 500).")] = 500,
+    threads: Annotated[int, typer.Option("--threads", min=1, help="torch threads.")] = 1,
+    report_only: Annotated[bool, typer.Option("--report-only",
+                                              help="Only rebuild landscape.json/.md/.png from OUT.")] = False,
+) -> None:
+    """Spread of the oracle metrics over uniform w, with the baselines and each method's top-1 placed in it."""
+    from preference.experiment import ExperimentMismatch
+    from preference.landscape import (LandscapeConfig, pending_trajectories, run_landscape,
+                                      write_landscape_report)
+
+    if report_only:
+        if not (out / "run.json").is_file():
+            raise typer.BadParameter(f"no landscape in {out} (no run.json)", param_hint="'--out'")
+        summary = write_landscape_report(out)
+        typer.echo(f"wrote {out}/landscape.json, landscape.md, landscape.png ({len(summary['envs'])} environments)")
+        return
+    if results is not None and not (results / "cells").is_dir():
+        raise typer.BadParameter(f"{results} is not an oracle-experiment folder (no cells/)", param_hint="'--results'")
+    config = LandscapeConfig(samples=samples, seed=seed, trial=trial, eval_seeds=eval_seeds,
+                             n_agents=agents, steps=steps)
+
+    import torch
+    from tqdm import tqdm
+
+    torch.set_num_threads(threads)
+    ctrl, ident, message = pick_controller(controller, policy)
+    typer.echo(message, err=True)
+    total = pending_trajectories(out, env, config, results)
+    bar = tqdm(total=total, unit="traj", desc="landscape", file=sys.stderr, dynamic_ncols=True)
+    try:
+        run_landscape(out, controller=ctrl, controller_id=ident, envs=env, config=config,
+                      results_dir=results, progress=bar.update)
+    except ExperimentMismatch as exc:
+        raise typer.BadParameter(str(exc), param_hint="'--out'") from None
+    finally:
+        bar.close()
+    summary = write_landscape_report(out)
+    typer.echo(f"wrote {out / 'landscape.json'}, {out / 'landscape.md'}, {out / 'landscape.png'}")
+    for e in summary["envs"]:
+        for m, c in summary["cells"][e].items():
+            bb = c["best_baseline"]
+            typer.echo(f"{m:>12} · {e:<12} best baseline {bb['name']} at the {bb['percentile']:.1f}th percentile "
+                       f"of uniform w ({bb['uniform_at_least']} of {c['uniform']['n']} reach it)")

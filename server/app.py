@@ -8,6 +8,7 @@ from pathlib import Path
 from fastapi import FastAPI, Request
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
+from sqlalchemy.engine import make_url
 
 from server.api import router
 from server.config import Settings, get_settings
@@ -29,7 +30,10 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
     if start_worker is None:
         start_worker = settings.run_worker
     settings.data_dir.mkdir(parents=True, exist_ok=True)
-    failures = wait_for_database(settings.url, settings.db_wait_s)
+    # A SQLite file in the folder just created opens at once or never (permissions, a full
+    # disk): only a server database is worth waiting for.
+    wait_s = 0.0 if make_url(settings.url).get_backend_name() == "sqlite" else settings.db_wait_s
+    failures = wait_for_database(settings.url, wait_s)
     if failures:
         log.info("database accepted a connection after %d refused attempts", failures)
     upgrade(settings.url)

@@ -44,7 +44,8 @@ def wait_for_database(url: str, timeout_s: float, poll_s: float = 0.5) -> int:
             except OperationalError as exc:
                 failures += 1
                 if time.monotonic() + poll_s > deadline:
-                    reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
+                    text_ = str(exc.orig if exc.orig is not None else exc).strip()
+                    reason = text_.splitlines()[0] if text_ else type(exc.orig or exc).__name__
                     raise DatabaseUnreachable(
                         f"database {make_url(url).render_as_string(hide_password=True)} did not accept a "
                         f"connection within {timeout_s:g} s ({failures} attempts): {reason}; check "

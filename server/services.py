@@ -309,8 +309,10 @@ def load_optimizer(session: Session, study: Study, iteration: int | None = None)
 def summary(session: Session, study: Study) -> dict:
     opt, row = load_optimizer(session, study)
     candidates = []
-    if opt is not None and len(opt.d_params):
-        W = opt.d_params
+    if opt is not None and len(opt.collected_params):
+        # What best() ranks: D_params without the W_new drawn after the latest votes, so the
+        # top candidate is w_best.
+        W = opt.collected_params
         mu, sd = opt.mean_std(W)
         queried = {}
         for q in session.scalars(select(Query).where(Query.study_id == study.id, Query.kind == OPTIMIZE)).all():

@@ -57,8 +57,31 @@ def test_queries_come_from_w_mean_and_w_ucb(small_config):
         assert tuple(w1) in top_mu
         assert tuple(w2) in top_ucb  # 3 distinct members: the fallback is never needed
         assert not np.array_equal(w1, w2)
-    assert np.array_equal(opt.best(), opt.d_params[np.argmax(mu)])
+    collected = small_config.n_query  # the first iteration's w; the second's W_new are not shown yet
+    assert np.array_equal(opt.best(), opt.d_params[np.argmax(mu[:collected])])
     assert np.array_equal(opt.top(3)[0], opt.best())
+
+
+def test_best_and_top_leave_out_the_w_new_of_the_latest_advance(small_config):
+    """After advance() the fresh W_new are in D_params, but no query of theirs has been shown:
+    the paper returns its w from the collected data. They are often the highest-mu members (they
+    are the top UCB of many candidates), which is what this test needs to be able to fail."""
+    fresh_would_win = 0
+    for seed in range(6):
+        opt = PreferenceOptimizer(small_config, seed=seed)
+        rng = np.random.default_rng(seed)
+        for it in range(1, 3):
+            _answer(opt, rng)
+            opt.advance()
+            n = it * small_config.n_query
+            assert len(opt.d_params) == n + small_config.n_query
+            np.testing.assert_array_equal(opt.collected_params, opt.d_params[:n])
+            mu, _ = opt.mean_std(opt.d_params)
+            np.testing.assert_allclose(opt.collected_mu, mu[:n])
+            assert np.array_equal(opt.best(), opt.d_params[np.argmax(mu[:n])])
+            assert {tuple(w) for w in opt.top(n + 5)} == {tuple(w) for w in opt.d_params[:n]}
+            fresh_would_win += int(np.argmax(mu) >= n)
+    assert fresh_would_win > 0
 
 
 def test_new_parameters_are_high_ucb_candidates(small_config):
@@ -186,6 +209,9 @@ def test_misuse_raises_preference_errors(small_config):
     for bad in ({}, {"version": 99}, {**opt.state_dict(), "queries": np.zeros((2, 2, 7))}):
         with pytest.raises(errors.StateError):
             PreferenceOptimizer(small_config).load_state_dict(bad)
+    # An iteration count that does not fit D_params would make best() pick from the wrong rows.
+    with pytest.raises(errors.StateError, match="members of D_params at iteration 1"):
+        PreferenceOptimizer(small_config).load_state_dict({**opt.state_dict(), "iteration": 1})
     assert issubclass(errors.StateError, errors.PreferenceError)
 
 

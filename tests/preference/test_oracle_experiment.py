@@ -12,7 +12,7 @@ from preference.experiment import (
     query_seed,
     run_experiment,
 )
-from preference.report import checks, summarize, table_markdown, write_report
+from preference.report import checks, load_cells, summarize, table_markdown, write_report
 from sim import params as navparams
 from sim.scripted import ScriptedController
 
@@ -40,7 +40,8 @@ def test_tiny_run_writes_every_cell_with_its_curves(tiny_run):
     assert (cell["metric"], cell["env"], cell["trial"], cell["method"]) == ("mixed", "structured", 0, "alg2")
     assert [r["queries"] for r in cell["iterations"]] == [3, 6]
     for row in cell["iterations"]:
-        assert row["top_k"] == TINY.top_k
+        # Only judged w are returned: after iteration 1 there are n_query = 3 of them.
+        assert row["top_k"] == min(TINY.top_k, TINY.n_query * row["iteration"])
         assert np.isfinite([row["top1"], row["top10_mean"], row["compute_s"], row["query_s"],
                             row["eval_s"]]).all()
         navparams.validate(np.array(row["top1_w"]))
@@ -51,6 +52,39 @@ def test_tiny_run_writes_every_cell_with_its_curves(tiny_run):
     base = json.loads((out / "cells" / "baselines__structured__t0.json").read_text())
     assert set(base["baselines"]) == set(navparams.BASELINES)
     assert set(base["baselines"]["mid_mid"]) == {"waypointDist", "social", "mixed"}
+
+
+def test_alg2_cells_keep_what_it_could_have_returned(tiny_run):
+    out, _ = tiny_run
+    cell = json.loads((out / "cells" / "mixed__structured__t0__alg2.json").read_text())
+    c = cell["final_candidates"]
+    n = TINY.iterations * TINY.n_query  # the judged members of D_params
+    assert len(c["w"]) == len(c["score"]) == len(c["metric"]) == n
+    last = cell["iterations"][-1]
+    # The returned top-1 is the candidate with the highest score, scored on the same seeds.
+    i = int(np.argmax(c["score"]))
+    assert c["w"][i] == last["top1_w"] and c["metric"][i] == pytest.approx(last["top1"])
+    assert "final_candidates" not in json.loads((out / "cells" / "mixed__structured__t0__random.json").read_text())
+    results = summarize(*load_cells(out))
+    cand = results["summary"]["mixed"]["structured"]["methods"]["alg2"]["candidates"]
+    assert cand["best_mean"] == pytest.approx(max(c["metric"]))
+    assert cand["top1_rank"] == [1 + sum(m > c["metric"][i] for m in c["metric"])]
+    assert "best candidate" in table_markdown(results)
+
+
+def test_an_alg2_cell_from_before_the_last_w_new_rule_is_run_again(tiny_run, tmp_path):
+    import shutil
+
+    out, _ = tiny_run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    name = "mixed__structured__t0__alg2.json"
+    cell = json.loads((copy / "cells" / name).read_text())
+    del cell["final_candidates"]  # what an Algorithm 2 cell of older code looks like
+    (copy / "cells" / name).write_text(json.dumps(cell))
+    assert pending(copy, ["mixed", "social"], ["structured"], 1, ["alg2", "random"]) == [
+        ("structured", 0, "mixed", "alg2")]
+    assert "1 Algorithm 2 cells predate" in table_markdown(summarize(*load_cells(copy)))
 
 
 def test_top1_is_scored_like_a_baseline_on_the_same_seeds(tiny_run, structured_world):
