@@ -1,0 +1,100 @@
+"""Replay one Algorithm 2 cell of the oracle experiment and look inside its final posterior.
+
+A cell file keeps what Algorithm 2 could have returned (``final_candidates``) but not its
+comparisons or its net. Runs are deterministic, so this reruns the cell (same seeds, same
+queries) and then reports what the file cannot: how often each candidate was in a query,
+whether the top-1 by mu survives other posterior samples (Monte-Carlo noise of mu with
+N_forward weight samples), and mu from many samples against the candidates' metric::
+
+    python -m preference.replay waypointDist structured 1 [--controller policy] [--out FILE.json]
+
+About a minute with the paper's budgets.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import spearmanr
+
+from .experiment import ENVIRONMENTS, ExperimentConfig, eval_seeds, run_trial
+from .oracle import METRICS, MetricEvaluator, PairRenderer
+
+
+def replay(metric: str, env: str, trial: int, controller, config: ExperimentConfig | None = None,
+           posterior_draws: int = 20, big_forward: int = 2000) -> dict:
+    from . import experiment
+
+    config = config or ExperimentConfig()
+    renderer = PairRenderer(env, controller, n_agents=config.n_agents, steps=config.steps)
+    evaluator = MetricEvaluator(renderer, eval_seeds(trial, config.eval_seeds))
+    made = {}
+    original = experiment.make_method
+
+    def keep(*args, **kwargs):
+        made["strategy"] = original(*args, **kwargs)
+        return made["strategy"]
+
+    experiment.make_method = keep
+    try:
+        cell = run_trial("alg2", metric, renderer, evaluator, trial, config, env=env)
+    finally:
+        experiment.make_method = original
+    opt = made["strategy"].optimizer
+    W = opt.collected_params
+    m = np.asarray(cell["final_candidates"]["metric"])
+    mus = np.array([opt.model.mean_std(W, config.n_forward, 1000 + k)[0] for k in range(posterior_draws)])
+    mu_big, _ = opt.model.mean_std(W, big_forward, 99)
+    win, lose = opt.preferences
+    counts: dict[bytes, int] = {}
+    for w in np.concatenate([win, lose]):
+        counts[w.tobytes()] = counts.get(w.tobytes(), 0) + 1
+    in_queries = np.array([counts.get(w.tobytes(), 0) for w in W])
+    best5 = np.argsort(-m)[:5]
+    top = int(np.argmax(opt.collected_mu))
+    return {
+        "metric": metric, "env": env, "trial": trial, "top1_metric": float(m[top]),
+        "top1_rank": int(1 + np.sum(m > m[top])), "best_candidate_metric": float(m.max()),
+        "comparisons_per_candidate_histogram": np.bincount(in_queries).tolist(),
+        "top1_under_other_posterior_samples": [float(m[int(np.argmax(x))]) for x in mus],
+        "same_top1_under_other_posterior_samples": int(sum(int(np.argmax(x)) == top for x in mus)),
+        "mc_sd_of_mu_median": float(np.median(mus.std(axis=0))),
+        "spearman_mu_metric": float(spearmanr(opt.collected_mu, m).statistic),
+        f"spearman_mu{big_forward}_metric": float(spearmanr(mu_big, m).statistic),
+        "five_best_candidates": {"metric": m[best5].tolist(), "comparisons": in_queries[best5].tolist(),
+                                 "mu_rank": [int(1 + np.sum(opt.collected_mu > opt.collected_mu[j])) for j in best5]},
+    }
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("metric", choices=METRICS)
+    ap.add_argument("env", choices=ENVIRONMENTS)
+    ap.add_argument("trial", type=int)
+    ap.add_argument("--controller", choices=("policy", "scripted"), default="policy")
+    ap.add_argument("--out", type=Path)
+    args = ap.parse_args(argv)
+    if args.trial < 0:
+        ap.error("trial must be >= 0")
+    import torch
+
+    torch.set_num_threads(1)
+    if args.controller == "policy":
+        from policies import DEFAULT_CHECKPOINT, load_policy
+
+        controller = load_policy(DEFAULT_CHECKPOINT)
+    else:
+        from sim.scripted import ScriptedController
+
+        controller = ScriptedController()
+    doc = replay(args.metric, args.env, args.trial, controller)
+    text = json.dumps(doc, indent=1)
+    if args.out:
+        args.out.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
