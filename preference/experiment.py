@@ -151,8 +151,13 @@ def run_baselines(evaluator: MetricEvaluator) -> dict[str, dict[str, float]]:
 
 
 def run_trial(method: str, metric: str, renderer: PairRenderer, evaluator: MetricEvaluator,
-              trial: int, config: ExperimentConfig, progress=None, env: str | None = None) -> dict:
+              trial: int, config: ExperimentConfig, progress=None, env: str | None = None,
+              preference_config: PreferenceConfig | None = None) -> dict:
     """One cell: ``config.iterations`` iterations of ``method`` against the ``metric`` oracle.
+
+    ``preference_config``: Algorithm 2's whole config, instead of ``config.preference_config()``
+    (the budgets of ``config``, the net's default settings); an Algorithm 2 cell records the
+    one it ran with under ``model``.
 
     Returns a JSON-ready dict with one row per iteration: ``queries`` (judgements so far),
     ``top1`` and ``top10_mean`` (metric on the fresh seeds), ``top1_w``, and the seconds
@@ -160,7 +165,8 @@ def run_trial(method: str, metric: str, renderer: PairRenderer, evaluator: Metri
     (``query_s``) and in evaluation (``eval_s``).
     """
     oracle = MetricOracle(metric)
-    strategy = make_method(method, config.preference_config(), seed=trial,
+    pref = preference_config or config.preference_config()
+    strategy = make_method(method, pref, seed=trial,
                            random_l2=config.random_l2, gp_candidates=config.gp_candidates)
     rows = []
     queries = 0
@@ -198,6 +204,8 @@ def run_trial(method: str, metric: str, renderer: PairRenderer, evaluator: Metri
             "trial": int(trial), "method": method, "query_seeds":
                 [query_seed(trial, it) for it in range(config.iterations)],
             "eval_seeds": list(evaluator.seeds), "iterations": rows}
+    if method == "alg2":
+        cell["model"] = pref.to_dict()
     if hasattr(strategy, "candidates"):
         # Whether a shortfall is in what the method collected or in how it ranked it: every
         # w it could have returned at the end, its own score and its metric on the fresh seeds.

@@ -57,7 +57,7 @@ def evaluate(
     bar = tqdm(total=4, desc="evaluate", unit="env")
     ev = run(pol, progress=lambda env: (bar.set_postfix_str(env), bar.update(1)))
     bar.close()
-    write_report(ev, out, title=pol.name)
+    write_report(ev, out, title=f"{pol.name} policy ({Path(policy).name if policy else 'policies/checkpoints/adaptable.pt'})")
     typer.echo((out / "evaluation.md").read_text())
     typer.echo("policy beats scripted in " + ", ".join(f"{env} {n}/9" for env, n in wins(ev).items()) + " cells")
 
