@@ -17,6 +17,13 @@ from sim import params as P
 
 FORMAT = "prefnav-policy"
 VERSION = 1
+#: ``act`` pads smaller batches to this many rows. torch's CPU kernels take another path for
+#: 1-5 rows, whose float32 rounding differs (~1e-7); over 500 steps that changes whole
+#: trajectories, so a w rendered alone (one environment of 5 agents) would score differently
+#: from the same w rendered beside others. From 6 rows up the rows come out bit for bit the
+#: same whatever the batch size and order (checked to 3,000), so padding makes every
+#: trajectory independent of what else is in its rollout (tests/policies/test_policy_parts.py).
+MIN_ACT_ROWS = 8
 DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "adaptable.pt"
 
 
@@ -45,7 +52,15 @@ class Policy:
         z = torch.from_numpy(P.normalize(w).reshape(-1, 1, P.DIM).astype(np.float32))
         if hidden is None:
             hidden = self.initial_hidden(lead)
+        rows = o.shape[0]
+        pad = MIN_ACT_ROWS - rows
+        if pad > 0:
+            o = torch.cat([o, o.new_zeros((pad,) + o.shape[1:])])
+            z = torch.cat([z, z.new_zeros((pad,) + z.shape[1:])])
+            hidden = torch.cat([hidden, hidden.new_zeros((hidden.shape[0], pad, hidden.shape[2]))], dim=1)
         mu, log_std, hidden = self.actor(o, z, hidden)
+        if pad > 0:
+            mu, log_std, hidden = mu[:rows], log_std[:rows], hidden[:, :rows].contiguous()
         a = torch.tanh(mu) if deterministic else Actor.sample(mu, log_std)[0]
         return a.reshape(lead + (2,)).numpy().astype(np.float64), hidden
 

@@ -246,25 +246,28 @@ def check_run(out_dir, config: ExperimentConfig, controller_id: dict) -> None:
         write_json(run_file, mine)
 
 
-def cell_is_current(path: Path) -> bool:
+def cell_is_current(path: Path, model: dict | None = None) -> bool:
     """Whether a finished cell file was made by this code: an Algorithm 2 cell without
-    ``final_candidates`` predates the rule that the last W_new is not returned, and is run
-    again rather than reported beside new ones."""
+    ``final_candidates`` predates the rule that the last W_new is not returned, and one whose
+    ``model`` is not ``model`` (when given) ran other net settings; either is run again rather
+    than reported beside new ones."""
     if not path.is_file():
         return False
     if path.name.endswith("__alg2.json"):
         try:
-            return "final_candidates" in json.loads(path.read_text())
+            cell = json.loads(path.read_text())
         except ValueError:
             return False
+        return "final_candidates" in cell and (model is None or cell.get("model") == model)
     return True
 
 
-def pending(out_dir, metrics, envs, trials: int, methods) -> list[tuple[str, int, str, str]]:
-    """The cells of the plan that ``out_dir`` does not have yet (or has from older code)."""
+def pending(out_dir, metrics, envs, trials: int, methods, model: dict | None = None) -> list[tuple[str, int, str, str]]:
+    """The cells of the plan that ``out_dir`` does not have yet (or has from older code, or,
+    with ``model``, from other Algorithm 2 net settings)."""
     cells = Path(out_dir) / "cells"
     return [c for c in plan(metrics, envs, trials, methods)
-            if not cell_is_current(cells / cell_name(c[2], c[0], c[1], c[3]))]
+            if not cell_is_current(cells / cell_name(c[2], c[0], c[1], c[3]), model)]
 
 
 def run_experiment(out_dir, *, metrics=METRICS, envs=ENVIRONMENTS, trials: int = 3,
@@ -297,7 +300,8 @@ def run_experiment(out_dir, *, metrics=METRICS, envs=ENVIRONMENTS, trials: int =
     cells = out / "cells"
     cells.mkdir(parents=True, exist_ok=True)
     check_run(out, config, controller_id)
-    todo = pending(out, metrics, envs, trials, methods)
+    model = config.preference_config().to_dict()
+    todo = pending(out, metrics, envs, trials, methods, model)
     worlds = dict(worlds or {})
     written = []
     for env in envs:
@@ -321,7 +325,7 @@ def run_experiment(out_dir, *, metrics=METRICS, envs=ENVIRONMENTS, trials: int =
                 written.append(base_file.name)
             for _, _, metric, method in mine:
                 name = cell_name(metric, env, trial, method)
-                if cell_is_current(cells / name):
+                if cell_is_current(cells / name, model):
                     continue  # another process on the same folder finished it meanwhile
                 desc = f"{metric}/{env}/t{trial}/{method}"
 

@@ -56,7 +56,8 @@ class LandscapeConfig:
     n_agents: int = ORACLE_AGENTS
     steps: int = ORACLE_STEPS
     chunk: int = 250
-    """Parameters per batched rollout (bounds memory; results do not depend on it)."""
+    """Parameters per batched rollout (bounds memory; results do not depend on it: every
+    trajectory is independent of what else is in its rollout, see ``policies.policy.MIN_ACT_ROWS``)."""
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -333,8 +334,8 @@ def landscape_markdown(summary: dict) -> str:
         f"baselines, each rendered on the {cfg['eval_seeds']} fresh evaluation seeds of oracle trial "
         f"{cfg['trial']} ({cfg['n_agents']} agents, {cfg['steps']} steps); a w's metric is its mean over them.",
         "",
-        "- *best baseline's percentile*: share of uniform w below it; *uniform ≥ it*: how many of them "
-        "reach it.",
+        "- *best baseline's percentile*: share of uniform w below it (ties count half); *uniform ≥ it*: "
+        "how many of them reach it.",
         "- *one-episode agreement*: how often the comparison of two random w on one episode (what one "
         "oracle judgement sees) agrees with the comparison of their means over the other seeds "
         "(1: episodes agree; 0.5: one episode says nothing). Pairs of random w differ more than "

@@ -8,7 +8,7 @@ ground truth that has nothing to do with the oracle's seeds or layouts:
 :class:`preference.synthetic.QuadraticUtility`, judged with Bradley-Terry noise at a
 temperature calibrated so that one judgement of a random pair agrees with the noiseless order
 as often as one oracle episode agrees with the other seeds' mean (``--agreement``, 0.85;
-the landscape's one-episode agreement was 0.84-0.90).
+the landscape's one-episode agreement is 0.74-0.85, so the default is its easiest end).
 
 For each setting and seed, Algorithm 2 runs its 10 iterations of 10 queries with the paper's
 N_update, N_sample and N_forward; at the end, over the w it could return: the true utility of
@@ -74,7 +74,7 @@ def run_one(setting: str, seed: int, temperature: float, iterations: int) -> dic
     u = utility(W)
     top = int(np.argmax(mu))
     box = utility(navparams.sample(np.random.default_rng(12345), 20_000))
-    return {"setting": setting, "seed": seed, "top1_u": float(u[top]), "best_collected_u": float(u.max()),
+    return {"setting": setting, "seed": seed, "model": config.to_dict(), "top1_u": float(u[top]), "best_collected_u": float(u.max()),
             "regret": float(u.max() - u[top]), "top1_rank": int(1 + np.sum(u > u[top])),
             "n_collected": int(len(u)), "spearman_mu_u": float(spearmanr(mu, u).statistic),
             "top1_percentile_in_box": float(100 * np.mean(box < u[top])), "wall_s": time.perf_counter() - t0}

@@ -6,7 +6,7 @@ queries) and then reports what the file cannot: how often each candidate was in 
 whether the top-1 by mu survives other posterior samples (Monte-Carlo noise of mu with
 N_forward weight samples), and mu from many samples against the candidates' metric::
 
-    python -m preference.replay waypointDist structured 1 [--controller policy] [--out FILE.json]
+    python -m preference.replay waypointDist structured 1 [--results preference/results/policy-215k] [--out FILE.json]
 
 About a minute with the paper's budgets.
 """
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +24,17 @@ from .experiment import ENVIRONMENTS, ExperimentConfig, eval_seeds, run_trial
 from .oracle import METRICS, MetricEvaluator, PairRenderer
 
 
+def matches(cell: dict, stored: dict) -> bool:
+    """Whether a rerun cell is the stored one: same top-1 w and metric at every iteration and
+    the same final candidates (timings aside)."""
+    def key(c):
+        return ([(r["top1_w"], r["top1"], r["top10_mean"]) for r in c["iterations"]],
+                c.get("final_candidates", {}).get("w"), c.get("final_candidates", {}).get("metric"))
+    return key(cell) == key(stored)
+
+
 def replay(metric: str, env: str, trial: int, controller, config: ExperimentConfig | None = None,
-           posterior_draws: int = 20, big_forward: int = 2000) -> dict:
+           posterior_draws: int = 20, big_forward: int = 2000, stored: dict | None = None) -> dict:
     from . import experiment
 
     config = config or ExperimentConfig()
@@ -55,7 +65,9 @@ def replay(metric: str, env: str, trial: int, controller, config: ExperimentConf
     best5 = np.argsort(-m)[:5]
     top = int(np.argmax(opt.collected_mu))
     return {
-        "metric": metric, "env": env, "trial": trial, "top1_metric": float(m[top]),
+        "metric": metric, "env": env, "trial": trial,
+        "matches_stored_cell": None if stored is None else matches(cell, stored),
+        "top1_metric": float(m[top]),
         "top1_rank": int(1 + np.sum(m > m[top])), "best_candidate_metric": float(m.max()),
         "comparisons_per_candidate_histogram": np.bincount(in_queries).tolist(),
         "top1_under_other_posterior_samples": [float(m[int(np.argmax(x))]) for x in mus],
@@ -75,9 +87,16 @@ def main(argv=None) -> None:
     ap.add_argument("trial", type=int)
     ap.add_argument("--controller", choices=("policy", "scripted"), default="policy")
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--results", type=Path, help="oracle-experiment folder whose stored cell the rerun must match")
     args = ap.parse_args(argv)
     if args.trial < 0:
         ap.error("trial must be >= 0")
+    stored = None
+    if args.results is not None:
+        path = args.results / "cells" / f"{args.metric}__{args.env}__t{args.trial}__alg2.json"
+        if not path.is_file():
+            ap.error(f"--results: no Algorithm 2 cell {path}")
+        stored = json.loads(path.read_text())
     import torch
 
     torch.set_num_threads(1)
@@ -89,7 +108,9 @@ def main(argv=None) -> None:
         from sim.scripted import ScriptedController
 
         controller = ScriptedController()
-    doc = replay(args.metric, args.env, args.trial, controller)
+    doc = replay(args.metric, args.env, args.trial, controller, stored=stored)
+    if doc["matches_stored_cell"] is False:
+        print("replay: the rerun differs from the stored cell", file=sys.stderr)
     text = json.dumps(doc, indent=1)
     if args.out:
         args.out.write_text(text)

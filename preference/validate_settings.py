@@ -38,12 +38,14 @@ def run_cell(setting: str, metric: str, trial: int, out_dir: str) -> dict:
 
     torch.set_num_threads(1)
     path = Path(out_dir) / "cells" / f"{setting}__{metric}__t{trial}.json"
-    if path.is_file():
-        return json.loads(path.read_text())
-    from policies import DEFAULT_CHECKPOINT, load_policy
-
     config = ExperimentConfig()
     pref = dataclasses.replace(config.preference_config(), **SETTINGS[setting])
+    if path.is_file():
+        cell = json.loads(path.read_text())
+        if cell.get("model") == pref.to_dict():
+            return cell  # done before with these settings
+    from policies import DEFAULT_CHECKPOINT, load_policy
+
     renderer = PairRenderer(LAYOUT, load_policy(DEFAULT_CHECKPOINT))
     evaluator = MetricEvaluator(renderer, eval_seeds(trial, config.eval_seeds))
     cell = run_trial("alg2", metric, renderer, evaluator, trial, config, env=LAYOUT, preference_config=pref)
@@ -94,7 +96,8 @@ def main(argv=None) -> None:
              f"Algorithm 2 with the paper's budgets, the shipped policy, trials "
              f"{', '.join(str(TRIAL_OFFSET + t) for t in range(args.trials))}, all three metrics; means over "
              "metrics and trials. Candidates: what the top-1 is chosen from (D_params without the last W_new).", "",
-             "| setting | top-1 rank among ~100 candidates | top-1 percentile among them | Spearman(mu, metric) | "
+             "| setting | top-1 rank among ~100 candidates | top-1 percentile among them (share strictly below) | "
+             "Spearman(mu, metric) | "
              + " | ".join(f"top-1 {m}" for m in METRICS) + " |", "|---" * (4 + len(METRICS)) + "|"]
     for s, x in summary.items():
         lines.append(f"| {s} | {x['top1_rank']:.1f} | {x['top1_percentile_among_candidates']:.1f} | {x['spearman']:.2f} | "

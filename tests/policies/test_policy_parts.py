@@ -120,3 +120,40 @@ def test_entropy_weight_never_falls_below_its_floor():
     with torch.no_grad():
         sac.log_alpha.fill_(math.log(0.3))
     assert float(sac.alpha()) == pytest.approx(0.3)
+
+
+def test_act_gives_each_row_the_same_bits_whatever_the_batch():
+    """torch's CPU kernels round differently for 1-5 rows; act pads so that a w rendered alone
+    (one environment of 5 agents) moves exactly as it does beside others."""
+    from policies import DEFAULT_CHECKPOINT
+    from sim import params as P
+
+    torch.set_num_threads(1)
+    pol = load_policy(DEFAULT_CHECKPOINT)
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(64, 26)).astype(np.float32)
+    w = P.sample(rng, 64)
+    h = torch.randn(1, 64, pol.net.gru_hidden, generator=torch.Generator().manual_seed(0))
+    ref, href = pol.act(obs, w, h)
+    for n in (1, 2, 5, 6, 13):
+        a, hh = pol.act(obs[:n], w[:n], h[:, :n].contiguous())
+        assert np.array_equal(a, ref[:n]) and torch.equal(hh, href[:, :n]), n
+        assert a.shape == (n, 2) and hh.shape == (1, n, pol.net.gru_hidden)
+    perm = rng.permutation(64)
+    a, _ = pol.act(obs[perm], w[perm], h[:, perm].contiguous())
+    assert np.array_equal(a, ref[perm])
+
+
+def test_a_rollout_of_one_environment_matches_the_same_w_in_a_batch():
+    from policies import DEFAULT_CHECKPOINT
+    from sim import params as P
+    from sim.bank import World
+    from sim.rollout import rollout
+
+    torch.set_num_threads(1)
+    pol = load_policy(DEFAULT_CHECKPOINT)
+    world = World.named("structured")
+    W = np.stack([P.BASELINES["mid_mid"], P.BASELINES["min_max"], P.BASELINES["max_min"]])
+    alone = rollout(world, pol, W[:1], n_agents=5, steps=60, seed=11)[0]
+    together = rollout(world, pol, W, n_agents=5, steps=60, seed=11)[0]
+    assert np.array_equal(alone.poses, together.poses)

@@ -87,6 +87,32 @@ def test_an_alg2_cell_from_before_the_last_w_new_rule_is_run_again(tiny_run, tmp
     assert "1 Algorithm 2 cells predate" in table_markdown(summarize(*load_cells(copy)))
 
 
+def test_run_trial_gives_algorithm_2_the_net_settings_asked_for(structured_world, monkeypatch, tmp_path):
+    import dataclasses
+
+    import preference.experiment as experiment
+    from preference.oracle import MetricEvaluator, PairRenderer
+
+    seen = []
+    original = experiment.make_method
+    monkeypatch.setattr(experiment, "make_method",
+                        lambda name, config, **kw: seen.append(config) or original(name, config, **kw))
+    small = dataclasses.replace(TINY, iterations=1)
+    pref = dataclasses.replace(small.preference_config(), hidden=(5,), prior_sigma=0.5)
+    renderer = PairRenderer(structured_world, ScriptedController(), n_agents=2, steps=10)
+    cell = experiment.run_trial("alg2", "social", renderer, MetricEvaluator(renderer, [7]), 0, small,
+                                preference_config=pref)
+    assert seen == [pref]
+    assert cell["model"]["hidden"] == [5] and cell["model"]["prior_sigma"] == 0.5
+    # A cell of other net settings is not current for a run with the default ones.
+    from preference.experiment import cell_is_current
+
+    path = tmp_path / "social__structured__t0__alg2.json"
+    path.write_text(json.dumps(cell))
+    assert cell_is_current(path, pref.to_dict())
+    assert not cell_is_current(path, small.preference_config().to_dict())
+
+
 def test_top1_is_scored_like_a_baseline_on_the_same_seeds(tiny_run, structured_world):
     """Re-scoring the reported top-1 w independently gives the reported number."""
     from preference.oracle import MetricEvaluator, PairRenderer

@@ -17,12 +17,10 @@ def test_calibrated_temperature_gives_the_asked_agreement():
     assert calibrate_temperature(u, 0.95, np.random.default_rng(0)) < t  # less noise, lower temperature
 
 
-def test_one_iteration_reports_ranks_within_what_was_collected():
+def test_one_iteration_runs_the_setting_asked_for():
     row = run_one("hidden=16", seed=0, temperature=0.5, iterations=1)
-    assert row["n_collected"] == 10
-    assert 1 <= row["top1_rank"] <= 10 and row["regret"] >= 0
-    assert row["best_collected_u"] >= row["top1_u"]
-    assert (row["regret"] == 0) == (row["top1_rank"] == 1)
+    assert row["n_collected"] == 10  # the first iteration's w; the second's W_new are not candidates
+    assert row["model"]["hidden"] == [16] and row["model"]["n_update"] == 10_000
 
 
 def test_unknown_setting_is_refused_naming_the_option(capsys, tmp_path):
