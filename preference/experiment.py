@@ -258,8 +258,14 @@ def cell_is_current(path: Path, model: dict | None = None) -> bool:
             cell = json.loads(path.read_text())
         except ValueError:
             return False
-        return "final_candidates" in cell and (model is None or cell.get("model") == model)
+        return alg2_cell_is_current(cell, model)
     return True
+
+
+def alg2_cell_is_current(cell: dict, model: dict | None = None) -> bool:
+    """An Algorithm 2 cell of this code (it keeps ``final_candidates``), and of the net
+    settings ``model`` when given."""
+    return "final_candidates" in cell and (model is None or cell.get("model") == model)
 
 
 def pending(out_dir, metrics, envs, trials: int, methods, model: dict | None = None) -> list[tuple[str, int, str, str]]:

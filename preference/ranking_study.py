@@ -35,6 +35,7 @@ from scipy.stats import spearmanr
 from sim import params as navparams
 
 from .optimizer import PreferenceConfig, PreferenceOptimizer
+from .selection import rank_of_best_scored
 from .synthetic import QuadraticUtility, comparisons
 
 #: The settings compared: the defaults, and one change of ours at a time.
@@ -45,6 +46,15 @@ SETTINGS = {
     "hidden=16": {"hidden": (16,)},
     "lr=1e-3": {"lr": 1e-3},
 }
+
+
+def parse_settings(ap: argparse.ArgumentParser, text: str) -> list[str]:
+    """``--settings`` as a list of :data:`SETTINGS` names; an unknown one is a usage error."""
+    settings = [s for s in text.split(",") if s]
+    bad = [s for s in settings if s not in SETTINGS]
+    if bad:
+        ap.error(f"unknown --settings {bad}; choose from {', '.join(SETTINGS)}")
+    return settings
 
 
 def calibrate_temperature(utility, agreement: float, rng: np.random.Generator, n: int = 20_000) -> float:
@@ -72,10 +82,10 @@ def run_one(setting: str, seed: int, temperature: float, iterations: int) -> dic
         opt.advance()
     W, mu = opt.collected_params, opt.collected_mu
     u = utility(W)
-    top = int(np.argmax(mu))
+    top, rank = rank_of_best_scored(mu, u)
     box = utility(navparams.sample(np.random.default_rng(12345), 20_000))
     return {"setting": setting, "seed": seed, "model": config.to_dict(), "top1_u": float(u[top]), "best_collected_u": float(u.max()),
-            "regret": float(u.max() - u[top]), "top1_rank": int(1 + np.sum(u > u[top])),
+            "regret": float(u.max() - u[top]), "top1_rank": rank,
             "n_collected": int(len(u)), "spearman_mu_u": float(spearmanr(mu, u).statistic),
             "top1_percentile_in_box": float(100 * np.mean(box < u[top])), "wall_s": time.perf_counter() - t0}
 
@@ -118,11 +128,9 @@ def main(argv=None) -> None:
     ap.add_argument("--agreement", type=float, default=0.85)
     ap.add_argument("--settings", default=",".join(SETTINGS))
     args = ap.parse_args(argv)
-    settings = [s for s in args.settings.split(",") if s]
-    bad = [s for s in settings if s not in SETTINGS]
-    if bad or args.seeds < 1 or args.jobs < 1 or args.iterations < 1 or not 0.5 < args.agreement < 1:
-        ap.error(f"bad option: unknown --settings {bad}" if bad else
-                 "--seeds, --jobs, --iterations must be >= 1 and --agreement in (0.5, 1)")
+    settings = parse_settings(ap, args.settings)
+    if args.seeds < 1 or args.jobs < 1 or args.iterations < 1 or not 0.5 < args.agreement < 1:
+        ap.error("--seeds, --jobs, --iterations must be >= 1 and --agreement in (0.5, 1)")
     temperature = calibrate_temperature(QuadraticUtility(), args.agreement, np.random.default_rng(7))
     jobs = [(s, seed) for seed in range(args.seeds) for s in settings]
     os.environ.setdefault("OMP_NUM_THREADS", "1")

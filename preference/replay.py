@@ -22,6 +22,7 @@ from scipy.stats import spearmanr
 
 from .experiment import ENVIRONMENTS, ExperimentConfig, eval_seeds, run_trial
 from .oracle import METRICS, MetricEvaluator, PairRenderer
+from .selection import rank_of_best_scored
 
 
 def matches(cell: dict, stored: dict) -> bool:
@@ -63,12 +64,12 @@ def replay(metric: str, env: str, trial: int, controller, config: ExperimentConf
         counts[w.tobytes()] = counts.get(w.tobytes(), 0) + 1
     in_queries = np.array([counts.get(w.tobytes(), 0) for w in W])
     best5 = np.argsort(-m)[:5]
-    top = int(np.argmax(opt.collected_mu))
+    top, top_rank = rank_of_best_scored(opt.collected_mu, m)
     return {
         "metric": metric, "env": env, "trial": trial,
         "matches_stored_cell": None if stored is None else matches(cell, stored),
         "top1_metric": float(m[top]),
-        "top1_rank": int(1 + np.sum(m > m[top])), "best_candidate_metric": float(m.max()),
+        "top1_rank": top_rank, "best_candidate_metric": float(m.max()),
         "comparisons_per_candidate_histogram": np.bincount(in_queries).tolist(),
         "top1_under_other_posterior_samples": [float(m[int(np.argmax(x))]) for x in mus],
         "same_top1_under_other_posterior_samples": int(sum(int(np.argmax(x)) == top for x in mus)),

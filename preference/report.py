@@ -16,6 +16,7 @@ from scipy.stats import spearmanr
 from .experiment import CELL_FORMAT, ENVIRONMENTS, RUN_FORMAT, VERSION, write_json, write_text
 from .oracle import METRICS
 from .search import METHODS
+from .selection import rank_of_best_scored
 
 RESULTS_FORMAT = "prefnav-oracle-results"
 BUDGETS = (20, 50, 100)
@@ -96,8 +97,7 @@ def summarize(run: dict, cells: list[dict], baselines: list[dict]) -> dict:
                         "n": [len(d["metric"]) for d in diag],
                         "best_mean": float(np.mean(best_c)), "best_sd": _sd(best_c), "best": best_c,
                         "spearman_score_metric": rho,
-                        "top1_rank": [int(1 + np.sum(np.asarray(d["metric"]) > d["metric"][int(np.argmax(d["score"]))]))
-                                      for d in diag],
+                        "top1_rank": [rank_of_best_scored(d["score"], d["metric"])[1] for d in diag],
                     }
             summary.setdefault(metric, {})[env] = entry
     return {"format": RESULTS_FORMAT, "version": VERSION, "config": run["config"],

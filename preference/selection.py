@@ -20,6 +20,14 @@ def top_indices(scores: np.ndarray, k: int) -> np.ndarray:
     return order[: int(k)]
 
 
+def rank_of_best_scored(score, truth) -> tuple[int, int]:
+    """The index of the highest ``score``, and where that item stands by ``truth``
+    (1 = nothing is truly better; ties with it do not count as better)."""
+    truth = np.asarray(truth, dtype=np.float64)
+    i = int(np.argmax(np.asarray(score, dtype=np.float64)))
+    return i, int(1 + np.sum(truth > truth[i]))
+
+
 def make_queries(
     points: np.ndarray,
     mu: np.ndarray,

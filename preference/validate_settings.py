@@ -24,10 +24,11 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import spearmanr
 
-from .experiment import ExperimentConfig, eval_seeds, run_trial, write_json
+from .experiment import ExperimentConfig, alg2_cell_is_current, eval_seeds, run_trial, write_json
 from .oracle import METRICS, MetricEvaluator, PairRenderer
 from .optimizer import PreferenceConfig
-from .ranking_study import SETTINGS
+from .ranking_study import SETTINGS, parse_settings
+from .selection import rank_of_best_scored
 
 LAYOUT = "cafe"
 TRIAL_OFFSET = 100  #: validation trials use seeds no test trial (0, 1, 2) uses
@@ -42,7 +43,7 @@ def run_cell(setting: str, metric: str, trial: int, out_dir: str) -> dict:
     pref = dataclasses.replace(config.preference_config(), **SETTINGS[setting])
     if path.is_file():
         cell = json.loads(path.read_text())
-        if cell.get("model") == pref.to_dict():
+        if alg2_cell_is_current(cell, pref.to_dict()):
             return cell  # done before with these settings
     from policies import DEFAULT_CHECKPOINT, load_policy
 
@@ -58,9 +59,9 @@ def run_cell(setting: str, metric: str, trial: int, out_dir: str) -> dict:
 def score(cell: dict) -> dict:
     c = cell["final_candidates"]
     m, mu = np.asarray(c["metric"]), np.asarray(c["score"])
-    top = int(np.argmax(mu))
+    top, rank = rank_of_best_scored(mu, m)
     rho = spearmanr(mu, m).statistic if np.ptp(m) > 0 and np.ptp(mu) > 0 else np.nan
-    return {"top1_rank": int(1 + np.sum(m > m[top])), "spearman": float(rho),
+    return {"top1_rank": rank, "spearman": float(rho),
             "top1_percentile_among_candidates": float(100 * np.mean(m < m[top])), "top1": float(m[top])}
 
 
@@ -71,10 +72,7 @@ def main(argv=None) -> None:
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--settings", default=",".join(SETTINGS))
     args = ap.parse_args(argv)
-    settings = [s for s in args.settings.split(",") if s]
-    bad = [s for s in settings if s not in SETTINGS]
-    if bad:
-        ap.error(f"unknown --settings {bad}; choose from {', '.join(SETTINGS)}")
+    settings = parse_settings(ap, args.settings)
     if args.trials < 1 or args.jobs < 1:
         ap.error("--trials and --jobs must be >= 1")
     os.environ.setdefault("OMP_NUM_THREADS", "1")

@@ -26,9 +26,8 @@ def serve(
 
     from server.app import create_app
     from server.models import Study
-    from server.services import create_study
-
     from server.migrate import DatabaseUnreachable
+    from server.services import create_study
 
     settings = _settings(host=host, port=port)
     try:
