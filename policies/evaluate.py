@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import csv
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +42,8 @@ class Evaluation:
     adaptation: list[dict]  # one row per w (physical w + measured columns)
     correlations: dict
     sweep: list[dict]  # one row per controller x reward part x w_maxV (mean over environments)
+    #: env -> fixed-w policy's w name -> {"fixed", "adaptable", "scripted": score, "fixed_collisions"}
+    fixed_w: dict = field(default_factory=dict)
 
 
 def sweep_params() -> tuple[list[str], np.ndarray]:
@@ -60,14 +62,26 @@ def _run(world, controller, W, steps=STEPS):
     return [summary(t) for t in rollout(world, controller, W, n_agents=N_AGENTS, steps=steps, seed=EVAL_SEED)]
 
 
-def evaluate(policy, progress=None, *, envs=EVALUATION_LAYOUTS, steps: int = STEPS) -> Evaluation:
-    """The SPEC §6 evaluation (``envs`` and ``steps`` are for tests; the report uses the defaults)."""
+def fixed_w_name(policy) -> str | None:
+    """The Table II name a fixed-w policy (``prefnav train --fixed``) was trained at, else None."""
+    return getattr(policy, "meta", {}).get("fixed_params")
+
+
+def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps: int = STEPS) -> Evaluation:
+    """The SPEC §6 evaluation (``envs`` and ``steps`` are for tests; the report uses the defaults).
+
+    ``fixed``: fixed-w policies, the paper's Table III comparison; each runs at its own w only,
+    in the same episodes as the adaptable policy and the scripted controller at that w.
+    """
+    fixed_names = [fixed_w_name(f) for f in fixed]
+    if any(n not in P.BASELINES for n in fixed_names) or len(set(fixed_names)) < len(fixed_names):
+        raise ValueError(f"fixed: expected fixed-w policies for distinct Table II w, got {fixed_names}")
     names = list(P.BASELINES)
     W_base = np.stack([P.BASELINES[n] for n in names])
     W_rand = P.sample(np.random.default_rng(RANDOM_W_SEED), N_RANDOM_W)
     W_all = np.concatenate([W_base, W_rand])
     sweep_parts, W_sweep = sweep_params()
-    table3, collisions = {}, {}
+    table3, collisions, fixed_w = {}, {}, {}
     per_env, sweep_env = [], []
     scripted = ScriptedController()
     for env_name in envs:
@@ -79,6 +93,13 @@ def evaluate(policy, progress=None, *, envs=EVALUATION_LAYOUTS, steps: int = STE
         table3[env_name] = {"policy": {n: s["score"] for n, s in zip(names, pol)},
                             "scripted": {n: s["score"] for n, s in zip(names, scr)}}
         collisions[env_name] = {n: s["collisions_per_agent"] for n, s in zip(names, pol)}
+        if fixed:
+            fixed_w[env_name] = {}
+        for f, name in zip(fixed, fixed_names):
+            (s,) = _run(world, f, P.parse(name)[None], steps)
+            fixed_w[env_name][name] = {"fixed": s["score"], "adaptable": table3[env_name]["policy"][name],
+                                       "scripted": table3[env_name]["scripted"][name],
+                                       "fixed_collisions": s["collisions_per_agent"]}
         per_env.append(pol)
         sweep_env.append({"policy": pol_sweep, "scripted": scr_sweep})
         if progress:
@@ -112,7 +133,7 @@ def evaluate(policy, progress=None, *, envs=EVALUATION_LAYOUTS, steps: int = STE
         # None (not NaN, which JSON lacks) when the speed does not move at all along the line.
         fixed[part] = float(spearmanr(SWEEP_MAX_V, speed)[0]) if np.ptp(speed) > 0 else None
     corr["maxV_vs_speed_fixed_reward"] = fixed
-    return Evaluation(table3, collisions, rows, corr, sweep)
+    return Evaluation(table3, collisions, rows, corr, sweep, fixed_w)
 
 
 def wins(ev: Evaluation) -> dict[str, int]:
@@ -175,16 +196,43 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
     lines += ["", "Spearman(w_maxV, policy's mean speed) along each line: "
               + ", ".join(f"reward {p} " + ("— (constant speed)" if fixed[p] is None else f"{fixed[p]:.3f}")
                           for p in SWEEP_REWARD_PARTS), ""]
+    doc = {"table3": ev.table3, "wins": w, "collisions": ev.collisions, "correlations": c,
+           "adaptation": ev.adaptation, "speed_sweep": ev.sweep}
+    if ev.fixed_w:
+        lines += _fixed_w_section(ev)
+        doc["fixed_w"] = ev.fixed_w
+        with (out / "fixed_w.csv").open("w", newline="") as f:
+            wr = csv.writer(f)
+            wr.writerow(["environment", "w", "adaptable", "fixed", "scripted", "fixed_collisions_per_agent"])
+            for env, by_w in ev.fixed_w.items():
+                for name, r in by_w.items():
+                    wr.writerow([env, name, *(f"{r[k]:.2f}" for k in ("adaptable", "fixed", "scripted", "fixed_collisions"))])
     (out / "evaluation.md").write_text("\n".join(lines))
-    (out / "evaluation.json").write_text(json.dumps({"table3": ev.table3, "wins": w, "collisions": ev.collisions,
-                                                      "correlations": c, "adaptation": ev.adaptation,
-                                                      "speed_sweep": ev.sweep}, indent=1))
+    (out / "evaluation.json").write_text(json.dumps(doc, indent=1))
     with (out / "speed_sweep.csv").open("w", newline="") as f:
         wr = csv.DictWriter(f, fieldnames=list(ev.sweep[0]))
         wr.writeheader()
         wr.writerows(ev.sweep)
     _figure(ev, out / "evaluation.png")
     _sweep_figure(ev, out / "speed_sweep.png")
+
+
+def _fixed_w_section(ev: Evaluation) -> list[str]:
+    lines = ["## Adaptable against fixed-w policies (the paper's Table III comparison)", "",
+             "Each fixed-w policy was trained by the same code at one Table II w only (`prefnav train --fixed`); "
+             "the adaptable policy and the scripted controller run at that w in the same episodes. "
+             "Score (sum of all agents' rewards); bold: the higher of the two policies.", "",
+             "| environment | w | adaptable | fixed-w | scripted | fixed-w collisions per agent |",
+             "|---|---|---|---|---|---|"]
+    for env, by_w in ev.fixed_w.items():
+        for name, r in by_w.items():
+            a, f = r["adaptable"], r["fixed"]
+            lines.append(f"| {env} | {name} | {'**' if a >= f else ''}{a:.1f}{'**' if a >= f else ''} | "
+                         f"{'**' if f > a else ''}{f:.1f}{'**' if f > a else ''} | {r['scripted']:.1f} | "
+                         f"{r['fixed_collisions']:.2f} |")
+    n = sum(r["adaptable"] >= r["fixed"] for by_w in ev.fixed_w.values() for r in by_w.values())
+    total = sum(len(by_w) for by_w in ev.fixed_w.values())
+    return lines + ["", f"The adaptable policy scores at least the fixed-w policy in {n} of {total} cells.", ""]
 
 
 def _figure(ev: Evaluation, path: Path) -> None:
@@ -199,6 +247,10 @@ def _figure(ev: Evaluation, path: Path) -> None:
     for ax, (env, t) in zip(axes[0], ev.table3.items()):
         ax.bar(x - 0.2, [t["policy"][n] for n in names], 0.4, label="adaptable policy")
         ax.bar(x + 0.2, [t["scripted"][n] for n in names], 0.4, label="scripted")
+        by_w = ev.fixed_w.get(env, {})
+        if by_w:
+            ax.scatter([names.index(n) - 0.2 for n in by_w], [r["fixed"] for r in by_w.values()], marker="*",
+                       s=90, c="k", zorder=3, label="fixed-w policy at its w")
         ax.set_xticks(x, names, rotation=60, fontsize=7)
         ax.set_title(f"{env}: score")
         ax.axhline(0, c="k", lw=0.5)

@@ -23,9 +23,16 @@ VALIDATION_LAYOUTS = (("maze", 90_001), ("room", 90_002), ("maze", 90_003), ("ro
 VALIDATION_SEED = 4242
 
 
+def validation_params(meta: dict) -> np.ndarray:
+    """The w a checkpoint is scored at: a fixed-w policy (``prefnav train --fixed``) only at its
+    own, the only one it was trained for; any other at the 9 Table II baselines."""
+    fixed = meta.get("fixed_params")
+    return P.parse(fixed)[None] if fixed else np.stack(list(P.BASELINES.values()))
+
+
 def validation_score(policy, n_agents: int = 5, steps: int = 500) -> dict:
-    """Mean score and collisions per agent over the 9 baselines on the validation layouts."""
-    W = np.stack(list(P.BASELINES.values()))
+    """Mean score and collisions per agent on the validation layouts, at ``validation_params``."""
+    W = validation_params(getattr(policy, "meta", {}))
     scores, coll = [], []
     for name, seed in VALIDATION_LAYOUTS:
         world = World.build(make_layout(name, seed))
@@ -44,7 +51,8 @@ def _score(path: Path) -> dict:
 
     pol = load_policy(path)
     return {"checkpoint": str(path), "updates": pol.meta.get("updates"),
-            "averaged": bool(pol.meta.get("averaged")), **validation_score(pol)}
+            "averaged": bool(pol.meta.get("averaged")), "fixed_params": pol.meta.get("fixed_params"),
+            **validation_score(pol)}
 
 
 def _sha256(path: Path) -> str:
@@ -71,7 +79,7 @@ def _parse_scores(text: str) -> dict[str, dict]:
 
 
 #: A checkpoint that collides more than this per agent per 500 steps on the validation layouts
-#: (the mean over the 9 baselines and 4 layouts, so one baseline may exceed it) is not chosen,
+#: (the mean over the layouts and ``validation_params``, so one baseline may exceed it) is not chosen,
 #: whatever its score: a bold policy's score can rise while it starts to hit things. (The
 #: issue's limit, 0.1 at every baseline, is checked by ``prefnav evaluate``.)
 MAX_VALIDATION_COLLISIONS = 0.1

@@ -3,14 +3,16 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import torch
 from typer.testing import CliRunner
 
 from policies.config import NetConfig
 from policies.networks import Actor
 from policies.policy import Policy
-from policies.select import VALIDATION_LAYOUTS, select
+from policies.select import VALIDATION_LAYOUTS, select, validation_params
 from prefnav_cli.main import app
+from sim import params as P
 
 NET = NetConfig(obs_hidden=8, w_hidden=8, action_hidden=8, merge_hidden=8, gru_hidden=8, head_hidden=8)
 
@@ -78,3 +80,22 @@ def test_a_colliding_checkpoint_is_not_chosen_whatever_its_score(tmp_path):
                                    "--scores", str(cache), "--max-collisions", "0.01"])
     assert res.exit_code == 0 and "choosing on score alone" in res.output
     assert json.loads((tmp_path / "best_selection.json").read_text())["chosen"] == str(paths[0])
+
+
+def test_a_fixed_w_checkpoint_is_scored_at_its_own_w_only():
+    assert np.array_equal(validation_params({"fixed_params": "mid_mid"}), P.BASELINES["mid_mid"][None])
+    assert np.array_equal(validation_params({"name": "adaptable"}), np.stack(list(P.BASELINES.values())))
+
+
+def test_select_says_a_fixed_run_was_scored_at_its_w_and_refuses_mixed_runs(tmp_path):
+    torch.manual_seed(3)
+    fixed = tmp_path / "fixed.pt"
+    Policy(Actor(NET), NET, {"name": "fixed-mid_mid", "fixed_params": "mid_mid"}).save(fixed)
+    res = CliRunner().invoke(app, ["select", str(fixed), "--out", str(tmp_path / "best.pt")])
+    assert res.exit_code == 0, res.output
+    table = json.loads((tmp_path / "best_selection.json").read_text())
+    assert "at its fixed w mid_mid" in table["how"] and table["candidates"][0]["fixed_params"] == "mid_mid"
+    adaptable = _checkpoint(tmp_path / "adaptable.pt", 1)
+    res = CliRunner().invoke(app, ["select", str(fixed), str(adaptable), "--out", str(tmp_path / "mixed.pt")])
+    assert res.exit_code == 2 and "trained for different w" in res.output
+    assert not (tmp_path / "mixed.pt").exists()
