@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import spearmanr
 
+from policies.policy import fixed_w_name
 from sim import params as P
 from sim.bank import World
 from sim.layout import EVALUATION_LAYOUTS
@@ -42,7 +43,7 @@ class Evaluation:
     adaptation: list[dict]  # one row per w (physical w + measured columns)
     correlations: dict
     sweep: list[dict]  # one row per controller x reward part x w_maxV (mean over environments)
-    #: env -> fixed-w policy's w name -> {"fixed", "adaptable", "scripted": score, "fixed_collisions"}
+    #: env -> fixed-w policy's w name -> {"fixed", "adaptable", "scripted": score, "fixed_collisions_per_agent"}
     fixed_w: dict = field(default_factory=dict)
 
 
@@ -60,11 +61,6 @@ def sweep_params() -> tuple[list[str], np.ndarray]:
 
 def _run(world, controller, W, steps=STEPS):
     return [summary(t) for t in rollout(world, controller, W, n_agents=N_AGENTS, steps=steps, seed=EVAL_SEED)]
-
-
-def fixed_w_name(policy) -> str | None:
-    """The Table II name a fixed-w policy (``prefnav train --fixed``) was trained at, else None."""
-    return getattr(policy, "meta", {}).get("fixed_params")
 
 
 def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps: int = STEPS) -> Evaluation:
@@ -99,7 +95,7 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
             (s,) = _run(world, f, P.parse(name)[None], steps)
             fixed_w[env_name][name] = {"fixed": s["score"], "adaptable": table3[env_name]["policy"][name],
                                        "scripted": table3[env_name]["scripted"][name],
-                                       "fixed_collisions": s["collisions_per_agent"]}
+                                       "fixed_collisions_per_agent": s["collisions_per_agent"]}
         per_env.append(pol)
         sweep_env.append({"policy": pol_sweep, "scripted": scr_sweep})
         if progress:
@@ -127,12 +123,12 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
             row = {"controller": ctl, "reward_part": part, "w_maxV": float(w[P.MAX_V])}
             row.update({c: float(np.mean([e[ctl][k][c] for e in sweep_env])) for c in SWEEP_COLUMNS})
             sweep.append(row)
-    fixed = {}
+    along = {}
     for part in SWEEP_REWARD_PARTS:
         speed = [r["mean_speed"] for r in sweep if r["controller"] == "policy" and r["reward_part"] == part]
         # None (not NaN, which JSON lacks) when the speed does not move at all along the line.
-        fixed[part] = float(spearmanr(SWEEP_MAX_V, speed)[0]) if np.ptp(speed) > 0 else None
-    corr["maxV_vs_speed_fixed_reward"] = fixed
+        along[part] = float(spearmanr(SWEEP_MAX_V, speed)[0]) if np.ptp(speed) > 0 else None
+    corr["maxV_vs_speed_fixed_reward"] = along
     return Evaluation(table3, collisions, rows, corr, sweep, fixed_w)
 
 
@@ -198,15 +194,18 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
                           for p in SWEEP_REWARD_PARTS), ""]
     doc = {"table3": ev.table3, "wins": w, "collisions": ev.collisions, "correlations": c,
            "adaptation": ev.adaptation, "speed_sweep": ev.sweep}
+    fixed_csv = out / "fixed_w.csv"
+    fixed_csv.unlink(missing_ok=True)  # a report without the comparison leaves none from an earlier run
     if ev.fixed_w:
         lines += _fixed_w_section(ev)
         doc["fixed_w"] = ev.fixed_w
-        with (out / "fixed_w.csv").open("w", newline="") as f:
+        cols = ("adaptable", "fixed", "scripted", "fixed_collisions_per_agent")
+        with fixed_csv.open("w", newline="") as f:
             wr = csv.writer(f)
-            wr.writerow(["environment", "w", "adaptable", "fixed", "scripted", "fixed_collisions_per_agent"])
+            wr.writerow(["environment", "w", *cols])
             for env, by_w in ev.fixed_w.items():
                 for name, r in by_w.items():
-                    wr.writerow([env, name, *(f"{r[k]:.2f}" for k in ("adaptable", "fixed", "scripted", "fixed_collisions"))])
+                    wr.writerow([env, name, *(f"{r[k]:.2f}" for k in cols)])
     (out / "evaluation.md").write_text("\n".join(lines))
     (out / "evaluation.json").write_text(json.dumps(doc, indent=1))
     with (out / "speed_sweep.csv").open("w", newline="") as f:
@@ -217,19 +216,22 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
     _sweep_figure(ev, out / "speed_sweep.png")
 
 
+def _bold(x: float, on: bool) -> str:
+    return f"**{x:.1f}**" if on else f"{x:.1f}"
+
+
 def _fixed_w_section(ev: Evaluation) -> list[str]:
     lines = ["## Adaptable against fixed-w policies (the paper's Table III comparison)", "",
              "Each fixed-w policy was trained by the same code at one Table II w only (`prefnav train --fixed`); "
              "the adaptable policy and the scripted controller run at that w in the same episodes. "
-             "Score (sum of all agents' rewards); bold: the higher of the two policies.", "",
+             "Score (sum of all agents' rewards); bold: the higher of the two policies (both on a tie).", "",
              "| environment | w | adaptable | fixed-w | scripted | fixed-w collisions per agent |",
              "|---|---|---|---|---|---|"]
     for env, by_w in ev.fixed_w.items():
         for name, r in by_w.items():
             a, f = r["adaptable"], r["fixed"]
-            lines.append(f"| {env} | {name} | {'**' if a >= f else ''}{a:.1f}{'**' if a >= f else ''} | "
-                         f"{'**' if f > a else ''}{f:.1f}{'**' if f > a else ''} | {r['scripted']:.1f} | "
-                         f"{r['fixed_collisions']:.2f} |")
+            lines.append(f"| {env} | {name} | {_bold(a, a >= f)} | {_bold(f, f >= a)} | {r['scripted']:.1f} | "
+                         f"{r['fixed_collisions_per_agent']:.2f} |")
     n = sum(r["adaptable"] >= r["fixed"] for by_w in ev.fixed_w.values() for r in by_w.values())
     total = sum(len(by_w) for by_w in ev.fixed_w.values())
     return lines + ["", f"The adaptable policy scores at least the fixed-w policy in {n} of {total} cells.", ""]

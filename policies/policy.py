@@ -31,6 +31,12 @@ class PolicyLoadError(ValueError):
     """A checkpoint file is missing or not a prefnav policy."""
 
 
+def fixed_w_name(controller) -> str | None:
+    """What a fixed-w policy (``prefnav train --fixed``) was trained at, else None (adaptable,
+    or a controller without metadata)."""
+    return getattr(controller, "meta", {}).get("fixed_params")
+
+
 class Policy:
     """``act(obs (..., 26), w (..., 7) physical units, hidden) -> (action (..., 2), hidden)``."""
 

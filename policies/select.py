@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from policies.policy import fixed_w_name, load_policy
 from sim import params as P
 from sim.bank import World
 from sim.layout import make_layout
@@ -23,16 +24,29 @@ VALIDATION_LAYOUTS = (("maze", 90_001), ("room", 90_002), ("maze", 90_003), ("ro
 VALIDATION_SEED = 4242
 
 
-def validation_params(meta: dict) -> np.ndarray:
+#: What a score was measured at (the ``scored_at`` of a row): the 9 Table II baselines, or a
+#: fixed-w policy's own w. Rows cached before there were two kinds were all at the baselines.
+AT_BASELINES = "baselines"
+
+
+class SelectionError(ValueError):
+    """Checkpoints whose scores do not compare (trained for different w)."""
+
+
+def scored_at(controller) -> str:
+    return fixed_w_name(controller) or AT_BASELINES
+
+
+def validation_params(controller) -> np.ndarray:
     """The w a checkpoint is scored at: a fixed-w policy (``prefnav train --fixed``) only at its
     own, the only one it was trained for; any other at the 9 Table II baselines."""
-    fixed = meta.get("fixed_params")
+    fixed = fixed_w_name(controller)
     return P.parse(fixed)[None] if fixed else np.stack(list(P.BASELINES.values()))
 
 
 def validation_score(policy, n_agents: int = 5, steps: int = 500) -> dict:
     """Mean score and collisions per agent on the validation layouts, at ``validation_params``."""
-    W = validation_params(getattr(policy, "meta", {}))
+    W = validation_params(policy)
     scores, coll = [], []
     for name, seed in VALIDATION_LAYOUTS:
         world = World.build(make_layout(name, seed))
@@ -45,14 +59,11 @@ def validation_score(policy, n_agents: int = 5, steps: int = 500) -> dict:
 def _score(path: Path) -> dict:
     import torch
 
-    from policies.policy import load_policy
-
     torch.set_num_threads(1)  # one process per core
 
     pol = load_policy(path)
     return {"checkpoint": str(path), "updates": pol.meta.get("updates"),
-            "averaged": bool(pol.meta.get("averaged")), "fixed_params": pol.meta.get("fixed_params"),
-            **validation_score(pol)}
+            "averaged": bool(pol.meta.get("averaged")), "scored_at": scored_at(pol), **validation_score(pol)}
 
 
 def _sha256(path: Path) -> str:
@@ -94,18 +105,31 @@ def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None =
     whether it was ``eligible``.
 
     ``cache``: a JSON-lines file of earlier scores keyed by the checkpoint's SHA-256, so a run's
-    snapshots can be scored while it trains and only new ones are scored later. A score is only
-    valid for the simulator it was measured with: delete the file when ``sim/`` changes.
+    snapshots can be scored while it trains and only new ones are scored later; a row measured
+    at other w than ``validation_params`` now gives is scored again. A score is only valid for
+    the simulator it was measured with: delete the file when ``sim/`` changes.
+
+    Raises ``SelectionError`` for checkpoints trained for different w (their scores are at
+    different w), before scoring any.
     """
     from concurrent.futures import ProcessPoolExecutor
     from contextlib import nullcontext
 
+    kinds = {}
+    for p in paths:
+        kinds.setdefault(scored_at(load_policy(p)), []).append(str(p))
+    if len(kinds) > 1:
+        raise SelectionError("the checkpoints were trained for different w ("
+                             + "; ".join(f"{k}: {len(v)}, e.g. {v[0]}" for k, v in kinds.items())
+                             + "); select among the snapshots of one run")
+    (at,) = kinds
     text = cache.read_text() if cache is not None and cache.is_file() else ""
     known = _parse_scores(text)
     if text and not text.endswith("\n"):
         with cache.open("a") as f:  # after a torn last line, new rows start on a line of their own
             f.write("\n")
     digests = [_sha256(p) for p in paths]
+    known = {d: r for d, r in known.items() if r.get("scored_at", AT_BASELINES) == at}
     todo = {d: p for p, d in zip(paths, digests) if d not in known}  # a file given twice is scored once
     with ProcessPoolExecutor(jobs) if jobs > 1 and len(todo) > 1 else nullcontext() as pool:
         for digest, row in zip(todo, (pool.map if pool else map)(_score, todo.values())):
@@ -116,7 +140,7 @@ def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None =
                     f.write(json.dumps(row) + "\n")
             if progress:
                 progress(row)
-    rows = [{**known[d], "checkpoint": str(p)} for p, d in zip(paths, digests)]
+    rows = [{**known[d], "scored_at": at, "checkpoint": str(p)} for p, d in zip(paths, digests)]
     for r in rows:
         r["eligible"] = r["collisions_per_agent"] <= max_collisions
     best = max((r for r in rows if r["eligible"]), key=lambda r: r["score"], default=None)

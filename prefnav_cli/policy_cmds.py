@@ -41,7 +41,7 @@ def train(
 
 @app.command()
 def evaluate(
-    out: Path = typer.Option(..., "--out", help="Directory for evaluation.md/json, table3.csv, adaptation.csv, speed_sweep.csv, evaluation.png, speed_sweep.png."),
+    out: Path = typer.Option(..., "--out", help="Directory for evaluation.md/json, table3.csv, adaptation.csv, speed_sweep.csv, evaluation.png, speed_sweep.png (and fixed_w.csv with --fixed)."),
     policy: Optional[Path] = typer.Option(None, "--policy", help="Policy checkpoint (default: the shipped policies/checkpoints/adaptable.pt)."),
     fixed: Optional[list[Path]] = typer.Option(None, "--fixed", help="A fixed-w policy checkpoint (prefnav train --fixed), "
                                                "compared with the adaptable one at its w; repeatable."),
@@ -49,8 +49,9 @@ def evaluate(
     """Table III scores against the scripted controller and the adaptation table (SPEC §6)."""
     from tqdm import tqdm
 
-    from policies.evaluate import evaluate as run, fixed_w_name, wins, write_report
-    from policies.policy import PolicyLoadError, load_policy
+    from policies.evaluate import evaluate as run, wins, write_report
+    from policies.policy import PolicyLoadError, fixed_w_name, load_policy
+    from sim import params as P
 
     try:
         pol = load_policy(policy)
@@ -65,10 +66,16 @@ def evaluate(
         name = fixed_w_name(f)
         if name is None:
             raise typer.BadParameter(f"{path} is not a fixed-w policy (it was trained on randomised w)", param_hint="--fixed")
+        if name not in P.BASELINES:
+            raise typer.BadParameter(f"{path} is fixed at {name!r}, not at a Table II baseline, so Table III has no cell "
+                                     "for it", param_hint="--fixed")
         if name in seen:
             raise typer.BadParameter(f"{seen[name]} and {path} are both fixed at {name}", param_hint="--fixed")
         seen[name] = path
         fixed_pols.append(f)
+    if fixed_pols and fixed_w_name(pol) is not None:
+        raise typer.BadParameter(f"{policy} is itself a fixed-w policy ({fixed_w_name(pol)}); --fixed compares "
+                                 "against the adaptable one", param_hint="--policy")
     bar = tqdm(total=4, desc="evaluate", unit="env")
     ev = run(pol, fixed=fixed_pols, progress=lambda env: (bar.set_postfix_str(env), bar.update(1)))
     bar.close()
@@ -92,32 +99,25 @@ def select_checkpoint(
     import json
     import shutil
 
-    from policies.policy import PolicyLoadError, load_policy
-    from policies.select import MAX_VALIDATION_COLLISIONS, select
+    from policies.policy import PolicyLoadError
+    from policies.select import AT_BASELINES, MAX_VALIDATION_COLLISIONS, SelectionError, select
 
     missing = [str(p) for p in checkpoints if not p.is_file()]
     if missing:
         raise typer.BadParameter(f"no such file: {', '.join(missing)}", param_hint="CHECKPOINTS")
     if scores is not None and scores.is_dir():
         raise typer.BadParameter(f"{scores} is a directory; give a file", param_hint="--scores")
-    try:
-        kinds = {p: load_policy(p).meta.get("fixed_params") for p in checkpoints}
-    except PolicyLoadError as exc:
-        raise typer.BadParameter(str(exc), param_hint="CHECKPOINTS") from None
-    if len(set(kinds.values())) > 1:
-        # Scores at different w do not compare: a fixed-w policy is scored at its own w only.
-        raise typer.BadParameter("the checkpoints were trained for different w ("
-                                 + ", ".join(f"{p.name}: {k or 'adaptable'}" for p, k in kinds.items())
-                                 + "); select among the snapshots of one run", param_hint="CHECKPOINTS")
-    fixed = next(iter(kinds.values()))
     limit = MAX_VALIDATION_COLLISIONS if max_collisions is None else max_collisions
-    best, rows = select(checkpoints, progress=lambda r: typer.echo(json.dumps(r)), jobs=jobs, cache=scores,
-                        max_collisions=limit)
+    try:
+        best, rows = select(checkpoints, progress=lambda r: typer.echo(json.dumps(r)), jobs=jobs, cache=scores,
+                            max_collisions=limit)
+    except (PolicyLoadError, SelectionError) as exc:
+        raise typer.BadParameter(str(exc), param_hint="CHECKPOINTS") from None
     rule = f"the highest among those with at most {limit} collisions per agent is chosen"
     if not any(r["eligible"] for r in rows):
         rule = f"none has at most {limit} collisions per agent, so the highest score is chosen"
         typer.echo(f"warning: every checkpoint collides more than {limit} per agent; choosing on score alone", err=True)
-    at = f"at its fixed w {fixed}" if fixed else "over the 9 Table II w"
+    at = "over the 9 Table II w" if rows[0]["scored_at"] == AT_BASELINES else f"at its fixed w {rows[0]['scored_at']}"
     out.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(best, out)
     (out.parent / (out.stem + "_selection.json")).write_text(json.dumps(

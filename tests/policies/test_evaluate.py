@@ -55,9 +55,25 @@ class _FixedScripted(ScriptedController):
         self.meta = {"name": f"fixed-{name}", "fixed_params": name}
 
 
+TINY_NET = dict(obs_hidden=8, w_hidden=8, action_hidden=8, merge_hidden=8, gru_hidden=8, head_hidden=8)
+
+
+def _tiny_policy(meta, seed=0):
+    import torch
+
+    from policies.config import NetConfig
+    from policies.networks import Actor
+    from policies.policy import Policy
+
+    torch.manual_seed(seed)
+    net = NetConfig(**TINY_NET)
+    return Policy(Actor(net), net, meta)
+
+
 @pytest.fixture(scope="module")
 def with_fixed():
-    return evaluate(ScriptedController(), fixed=[_FixedScripted("max_max"), _FixedScripted("min_mid")],
+    # An untrained net as the adaptable side, so its column differs from the other two.
+    return evaluate(_tiny_policy({"name": "adaptable"}), fixed=[_FixedScripted("max_max"), _FixedScripted("min_mid")],
                     envs=("structured",), steps=40)
 
 
@@ -66,20 +82,30 @@ def test_a_fixed_w_policy_runs_at_its_own_w_in_the_same_episode(with_fixed):
     assert set(fw) == {"max_max", "min_mid"}
     assert t["scripted"]["max_max"] != t["scripted"]["min_mid"]  # so the equalities below pick out the w
     for name, r in fw.items():
-        assert r["fixed"] == t["scripted"][name] == r["scripted"]
-        assert r["adaptable"] == t["policy"][name]
+        assert r["fixed"] == t["scripted"][name] == r["scripted"]  # the scripted controller, labelled fixed
+        assert r["adaptable"] == t["policy"][name] != r["fixed"]
+        assert r["fixed_collisions_per_agent"] >= 0
 
 
 def test_report_has_the_fixed_w_comparison_only_when_asked(with_fixed, short_evaluation, tmp_path):
-    write_report(with_fixed, tmp_path / "with", title="scripted")
-    md = (tmp_path / "with" / "evaluation.md").read_text()
-    assert "## Adaptable against fixed-w policies" in md and "in 2 of 2 cells" in md  # ties count for the adaptable
-    rows = (tmp_path / "with" / "fixed_w.csv").read_text().splitlines()
-    assert rows[0].startswith("environment,w,adaptable,fixed") and len(rows) == 3
-    assert set(json.loads((tmp_path / "with" / "evaluation.json").read_text())["fixed_w"]["structured"]) == {"max_max", "min_mid"}
-    write_report(short_evaluation, tmp_path / "without", title="scripted")
-    assert not (tmp_path / "without" / "fixed_w.csv").exists()
-    assert "fixed_w" not in json.loads((tmp_path / "without" / "evaluation.json").read_text())
+    out = tmp_path / "report"
+    write_report(with_fixed, out, title="tiny")
+    md = (out / "evaluation.md").read_text()
+    fw = with_fixed.fixed_w["structured"]
+    n = sum(r["adaptable"] >= r["fixed"] for r in fw.values())
+    assert "## Adaptable against fixed-w policies" in md and f"in {n} of 2 cells" in md
+    r = fw["max_max"]
+    winner = max(r["adaptable"], r["fixed"])
+    assert f"| structured | max_max | " in md and f"**{winner:.1f}**" in md
+    rows = (out / "fixed_w.csv").read_text().splitlines()
+    assert rows[0] == "environment,w,adaptable,fixed,scripted,fixed_collisions_per_agent" and len(rows) == 3
+    assert rows[1] == (f"structured,max_max,{r['adaptable']:.2f},{r['fixed']:.2f},{r['scripted']:.2f},"
+                       f"{r['fixed_collisions_per_agent']:.2f}")
+    assert set(json.loads((out / "evaluation.json").read_text())["fixed_w"]["structured"]) == {"max_max", "min_mid"}
+    write_report(short_evaluation, out, title="scripted")  # the same folder, now without the comparison
+    assert not (out / "fixed_w.csv").exists()
+    assert "fixed_w" not in json.loads((out / "evaluation.json").read_text())
+    assert "fixed-w" not in (out / "evaluation.md").read_text()
 
 
 @pytest.mark.parametrize("fixed", [[ScriptedController()], [_FixedScripted("mid_mid"), _FixedScripted("mid_mid")],
@@ -90,23 +116,22 @@ def test_evaluate_refuses_what_is_not_one_fixed_w_policy_per_baseline(fixed):
 
 
 def test_cli_refuses_a_fixed_option_that_is_no_fixed_w_policy_before_running(tmp_path):
-    import torch
     from typer.testing import CliRunner
 
-    from policies.config import NetConfig
-    from policies.networks import Actor
-    from policies.policy import Policy
     from prefnav_cli.main import app
 
-    net = NetConfig(obs_hidden=8, w_hidden=8, action_hidden=8, merge_hidden=8, gru_hidden=8, head_hidden=8)
-    torch.manual_seed(0)
-    adaptable, fixed = tmp_path / "adaptable.pt", tmp_path / "fixed.pt"
-    Policy(Actor(net), net, {"name": "adaptable"}).save(adaptable)
-    Policy(Actor(net), net, {"name": "fixed-mid_mid", "fixed_params": "mid_mid"}).save(fixed)
+    adaptable, fixed, odd = tmp_path / "adaptable.pt", tmp_path / "fixed.pt", tmp_path / "odd.pt"
+    _tiny_policy({"name": "adaptable"}).save(adaptable)
+    _tiny_policy({"name": "fixed-mid_mid", "fixed_params": "mid_mid"}).save(fixed)
+    _tiny_policy({"name": "fixed", "fixed_params": "-0.5,2,-0.5,0.75,1.25,0.75,2"}).save(odd)
     out = tmp_path / "out"
-    for args, message in ((["--fixed", str(adaptable)], "not a fixed-w policy"),
-                          (["--fixed", str(tmp_path / "nope.pt")], "no policy checkpoint"),
-                          (["--fixed", str(fixed), "--fixed", str(fixed)], "both fixed at mid_mid")):
-        res = CliRunner().invoke(app, ["evaluate", "--policy", str(adaptable), "--out", str(out), *args])
-        assert res.exit_code == 2 and message in res.output and "--fixed" in res.output, res.output
+    for args, hint, message in ((["--fixed", str(adaptable)], "--fixed", "not a fixed-w policy"),
+                                (["--fixed", str(tmp_path / "nope.pt")], "--fixed", "no policy checkpoint"),
+                                (["--fixed", str(fixed), "--fixed", str(fixed)], "--fixed", "both fixed at mid_mid"),
+                                (["--fixed", str(odd)], "--fixed", "not at a Table II baseline"),
+                                (["--policy", str(fixed), "--fixed", str(fixed)], "--policy", "itself a fixed-w policy")):
+        if "--policy" not in args:
+            args = ["--policy", str(adaptable), *args]
+        res = CliRunner().invoke(app, ["evaluate", "--out", str(out), *args])
+        assert res.exit_code == 2 and message in res.output and hint in res.output, res.output
     assert not out.exists()

@@ -4,13 +4,15 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 import torch
 from typer.testing import CliRunner
 
 from policies.config import NetConfig
 from policies.networks import Actor
-from policies.policy import Policy
-from policies.select import VALIDATION_LAYOUTS, select, validation_params
+from policies import select as select_module
+from policies.policy import Policy, load_policy
+from policies.select import VALIDATION_LAYOUTS, SelectionError, _sha256, select, validation_params, validation_score
 from prefnav_cli.main import app
 from sim import params as P
 
@@ -82,20 +84,50 @@ def test_a_colliding_checkpoint_is_not_chosen_whatever_its_score(tmp_path):
     assert json.loads((tmp_path / "best_selection.json").read_text())["chosen"] == str(paths[0])
 
 
-def test_a_fixed_w_checkpoint_is_scored_at_its_own_w_only():
-    assert np.array_equal(validation_params({"fixed_params": "mid_mid"}), P.BASELINES["mid_mid"][None])
-    assert np.array_equal(validation_params({"name": "adaptable"}), np.stack(list(P.BASELINES.values())))
+def _fixed_checkpoint(path, name="mid_mid", seed=3):
+    torch.manual_seed(seed)
+    Policy(Actor(NET), NET, {"name": f"fixed-{name}", "fixed_params": name}).save(path)
+    return path
+
+
+def test_a_fixed_w_checkpoint_is_scored_at_its_own_w_only(tmp_path, monkeypatch):
+    fixed, adaptable = load_policy(_fixed_checkpoint(tmp_path / "f.pt")), load_policy(_checkpoint(tmp_path / "a.pt", 1))
+    assert np.array_equal(validation_params(fixed), P.BASELINES["mid_mid"][None])
+    assert np.array_equal(validation_params(adaptable), np.stack(list(P.BASELINES.values())))
+    seen = []
+
+    def spy(world, controller, W, **kw):
+        seen.append(np.array(W))
+        return real_rollout(world, controller, W, **kw)
+
+    real_rollout = select_module.rollout
+    monkeypatch.setattr(select_module, "rollout", spy)
+    validation_score(fixed, steps=5)
+    assert len(seen) == len(VALIDATION_LAYOUTS) and all(np.array_equal(W, P.BASELINES["mid_mid"][None]) for W in seen)
 
 
 def test_select_says_a_fixed_run_was_scored_at_its_w_and_refuses_mixed_runs(tmp_path):
-    torch.manual_seed(3)
-    fixed = tmp_path / "fixed.pt"
-    Policy(Actor(NET), NET, {"name": "fixed-mid_mid", "fixed_params": "mid_mid"}).save(fixed)
+    fixed = _fixed_checkpoint(tmp_path / "fixed.pt")
     res = CliRunner().invoke(app, ["select", str(fixed), "--out", str(tmp_path / "best.pt")])
     assert res.exit_code == 0, res.output
     table = json.loads((tmp_path / "best_selection.json").read_text())
-    assert "at its fixed w mid_mid" in table["how"] and table["candidates"][0]["fixed_params"] == "mid_mid"
+    assert "at its fixed w mid_mid" in table["how"] and table["candidates"][0]["scored_at"] == "mid_mid"
     adaptable = _checkpoint(tmp_path / "adaptable.pt", 1)
-    res = CliRunner().invoke(app, ["select", str(fixed), str(adaptable), "--out", str(tmp_path / "mixed.pt")])
-    assert res.exit_code == 2 and "trained for different w" in res.output
+    other = _fixed_checkpoint(tmp_path / "other.pt", "max_max")
+    for pair in ((fixed, adaptable), (fixed, other)):
+        res = CliRunner().invoke(app, ["select", *map(str, pair), "--out", str(tmp_path / "mixed.pt")])
+        assert res.exit_code == 2 and "trained for different w" in res.output, res.output
     assert not (tmp_path / "mixed.pt").exists()
+    with pytest.raises(SelectionError):
+        select([fixed, adaptable])
+
+
+def test_a_cached_score_at_the_baselines_is_not_taken_for_a_fixed_w_checkpoint(tmp_path):
+    fixed = _fixed_checkpoint(tmp_path / "fixed.pt")
+    cache = tmp_path / "scores.jsonl"
+    # a row as written before fixed-w checkpoints were scored at their own w: no scored_at
+    cache.write_text(json.dumps({"sha256": _sha256(fixed), "score": 1e6, "collisions_per_agent": 0.0}) + "\n")
+    _, rows = select([fixed], cache=cache)
+    assert rows[0]["score"] != 1e6 and rows[0]["scored_at"] == "mid_mid"
+    _, again = select([fixed], cache=cache)  # the new row is reused
+    assert again[0]["score"] == rows[0]["score"] and len(cache.read_text().splitlines()) == 2
