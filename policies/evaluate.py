@@ -32,6 +32,10 @@ N_RANDOM_W = 20
 SWEEP_MAX_V = np.linspace(P.LOW[P.MAX_V], P.HIGH[P.MAX_V], 8)
 SWEEP_REWARD_PARTS = ("min", "mid", "max")
 SWEEP_COLUMNS = ["mean_speed", "stops_per_agent", "waypoints_per_agent", "collisions_per_agent"]
+#: One agent alone, so r_social is always 0: whether the policy's caution under the social
+#: terms answers other agents or is a prior on w. w_stop and the social pair at Table II's
+#: min and max, the motion numbers at mid.
+ALONE_COLUMNS = ["mean_speed", "waypoints_per_agent", "stops_per_agent", "score"]
 ADAPT_COLUMNS = ["mean_speed", "mean_abs_angular", "waypoints_per_agent", "stops_per_agent",
                  "collisions_per_agent", "mean_t_social", "min_t_social"]
 
@@ -45,6 +49,7 @@ class Evaluation:
     sweep: list[dict]  # one row per controller x reward part x w_maxV (mean over environments)
     #: env -> fixed-w policy's w name -> {"fixed", "adaptable", "scripted": score, "fixed_collisions_per_agent"}
     fixed_w: dict = field(default_factory=dict)
+    alone: list[dict] = field(default_factory=list)  # one row per controller x alone_params() row (mean over environments)
 
 
 def sweep_params() -> tuple[list[str], np.ndarray]:
@@ -59,8 +64,22 @@ def sweep_params() -> tuple[list[str], np.ndarray]:
     return parts, np.stack(rows)
 
 
-def _run(world, controller, W, steps=STEPS):
-    return [summary(t) for t in rollout(world, controller, W, n_agents=N_AGENTS, steps=steps, seed=EVAL_SEED)]
+def alone_params() -> tuple[list[dict], np.ndarray]:
+    """``(labels, W)`` of the alone rows: w_stop x (social terms off, at their max)."""
+    labels, rows = [], []
+    for stop in ("min", "max"):
+        for social in ("off", "max"):
+            w = P.BASELINES["mid_mid"].copy()
+            w[P.STOP] = P.BASELINES[f"{stop}_mid"][P.STOP]
+            w[[P.SOCIAL_LIMIT, P.SOCIAL]] = P.BASELINES["min_mid" if social == "off" else "max_mid"][[P.SOCIAL_LIMIT, P.SOCIAL]]
+            labels.append({"w_stop": float(w[P.STOP]), "social_terms": social,
+                           "w_socialLimit": float(w[P.SOCIAL_LIMIT]), "w_social": float(w[P.SOCIAL])})
+            rows.append(w)
+    return labels, np.stack(rows)
+
+
+def _run(world, controller, W, steps=STEPS, n_agents=N_AGENTS):
+    return [summary(t) for t in rollout(world, controller, W, n_agents=n_agents, steps=steps, seed=EVAL_SEED)]
 
 
 def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps: int = STEPS) -> Evaluation:
@@ -78,7 +97,8 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
     W_all = np.concatenate([W_base, W_rand])
     sweep_parts, W_sweep = sweep_params()
     table3, collisions, fixed_w = {}, {}, {}
-    per_env, sweep_env = [], []
+    per_env, sweep_env, alone_env = [], [], []
+    alone_labels, W_alone = alone_params()
     scripted = ScriptedController()
     for env_name in envs:
         world = World.named(env_name)
@@ -98,6 +118,8 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
                                        "fixed_collisions_per_agent": s["collisions_per_agent"]}
         per_env.append(pol)
         sweep_env.append({"policy": pol_sweep, "scripted": scr_sweep})
+        alone_env.append({"policy": _run(world, policy, W_alone, steps, n_agents=1),
+                          "scripted": _run(world, scripted, W_alone, steps, n_agents=1)})
         if progress:
             progress(env_name)
     rows = []
@@ -129,7 +151,9 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
         # None (not NaN, which JSON lacks) when the speed does not move at all along the line.
         along[part] = float(spearmanr(SWEEP_MAX_V, speed)[0]) if np.ptp(speed) > 0 else None
     corr["maxV_vs_speed_fixed_reward"] = along
-    return Evaluation(table3, collisions, rows, corr, sweep, fixed_w)
+    alone = [{"controller": ctl, **lab, **{c: float(np.mean([e[ctl][k][c] for e in alone_env])) for c in ALONE_COLUMNS}}
+             for ctl in ("policy", "scripted") for k, lab in enumerate(alone_labels)]
+    return Evaluation(table3, collisions, rows, corr, sweep, fixed_w, alone)
 
 
 def wins(ev: Evaluation) -> dict[str, int]:
@@ -193,7 +217,12 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
               + ", ".join(f"reward {p} " + ("— (constant speed)" if fixed[p] is None else f"{fixed[p]:.3f}")
                           for p in SWEEP_REWARD_PARTS), ""]
     doc = {"table3": ev.table3, "wins": w, "collisions": ev.collisions, "correlations": c,
-           "adaptation": ev.adaptation, "speed_sweep": ev.sweep}
+           "adaptation": ev.adaptation, "speed_sweep": ev.sweep, "alone": ev.alone}
+    lines += _alone_section(ev)
+    with (out / "alone.csv").open("w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=list(ev.alone[0]))
+        wr.writeheader()
+        wr.writerows(ev.alone)
     fixed_csv = out / "fixed_w.csv"
     fixed_csv.unlink(missing_ok=True)  # a report without the comparison leaves none from an earlier run
     if ev.fixed_w:
@@ -214,6 +243,21 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
         wr.writerows(ev.sweep)
     _figure(ev, out / "evaluation.png")
     _sweep_figure(ev, out / "speed_sweep.png")
+
+
+def _alone_section(ev: Evaluation) -> list[str]:
+    lines = ["## Alone: one agent, so the social terms never cost anything", "",
+             f"One agent for {STEPS} steps in each environment (env seed {EVAL_SEED}), motion numbers at "
+             "Table II's mid; w_stop and the social pair (w_socialLimit, w_social) at Table II's min and max. "
+             "Nobody is near, so r_social is 0 whatever w says: a controller that slows down when the social "
+             "terms are on is acting on w, not on what it sees. Mean over the environments, policy / scripted:", "",
+             "| w_stop | social terms | " + " | ".join(ALONE_COLUMNS) + " |", "|---" * (2 + len(ALONE_COLUMNS)) + "|"]
+    pol = [r for r in ev.alone if r["controller"] == "policy"]
+    scr = [r for r in ev.alone if r["controller"] == "scripted"]
+    for a, b in zip(pol, scr):
+        social = "off (0 s, 0)" if a["social_terms"] == "off" else f"max ({a['w_socialLimit']:.0f} s, {a['w_social']:.0f})"
+        lines.append(f"| {a['w_stop']:.2f} | {social} | " + " | ".join(f"{a[c]:.2f} / {b[c]:.2f}" for c in ALONE_COLUMNS) + " |")
+    return lines + [""]
 
 
 def _bold(x: float, on: bool) -> str:

@@ -41,7 +41,7 @@ def train(
 
 @app.command()
 def evaluate(
-    out: Path = typer.Option(..., "--out", help="Directory for evaluation.md/json, table3.csv, adaptation.csv, speed_sweep.csv, evaluation.png, speed_sweep.png (and fixed_w.csv with --fixed)."),
+    out: Path = typer.Option(..., "--out", help="Directory for evaluation.md/json, table3.csv, adaptation.csv, speed_sweep.csv, alone.csv, evaluation.png, speed_sweep.png (and fixed_w.csv with --fixed)."),
     policy: Optional[Path] = typer.Option(None, "--policy", help="Policy checkpoint (default: the shipped policies/checkpoints/adaptable.pt)."),
     fixed: Optional[list[Path]] = typer.Option(None, "--fixed", help="A fixed-w policy checkpoint (prefnav train --fixed), "
                                                "compared with the adaptable one at its w; repeatable."),

@@ -4,7 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from policies.evaluate import SWEEP_MAX_V, SWEEP_REWARD_PARTS, evaluate, sweep_params, wins, write_report
+from policies.evaluate import (SWEEP_MAX_V, SWEEP_REWARD_PARTS, alone_params, evaluate, sweep_params, wins,
+                               write_report)
 from sim import params as P
 from sim.scripted import ScriptedController
 
@@ -39,12 +40,14 @@ def test_same_controller_on_both_sides_wins_no_cell_and_respects_w_maxV(short_ev
 def test_report_writes_the_sweep(short_evaluation, tmp_path):
     write_report(short_evaluation, tmp_path, title="scripted")
     for name in ("evaluation.md", "evaluation.json", "table3.csv", "adaptation.csv", "speed_sweep.csv",
-                 "evaluation.png", "speed_sweep.png"):
+                 "evaluation.png", "speed_sweep.png", "alone.csv"):
         assert (tmp_path / name).is_file(), name
     doc = json.loads((tmp_path / "evaluation.json").read_text())
     assert len(doc["speed_sweep"]) == 2 * len(SWEEP_REWARD_PARTS) * len(SWEEP_MAX_V)
     md = (tmp_path / "evaluation.md").read_text()
     assert "## Speed sweep" in md and md.count("\n| 0.") + md.count("\n| 1.") >= len(SWEEP_MAX_V)
+    assert "## Alone" in md and md.count("\n| -0.10 |") == 2 and md.count("\n| -1.00 |") == 2
+    assert len(doc["alone"]) == 8
 
 
 class _FixedScripted(ScriptedController):
@@ -135,3 +138,22 @@ def test_cli_refuses_a_fixed_option_that_is_no_fixed_w_policy_before_running(tmp
         res = CliRunner().invoke(app, ["evaluate", "--out", str(out), *args])
         assert res.exit_code == 2 and message in res.output and hint in res.output, res.output
     assert not out.exists()
+
+
+def test_alone_rows_vary_only_w_stop_and_the_social_pair():
+    labels, W = alone_params()
+    mid = P.BASELINES["mid_mid"]
+    assert [(lab["w_stop"], lab["social_terms"]) for lab in labels] == [(-0.1, "off"), (-0.1, "max"), (-1.0, "off"), (-1.0, "max")]
+    for lab, w in zip(labels, W):
+        assert np.array_equal(w[P.MAX_V:], mid[P.MAX_V:])
+        assert (w[P.SOCIAL_LIMIT], w[P.SOCIAL]) == ((0.0, 0.0) if lab["social_terms"] == "off" else (4.0, -1.0))
+
+
+def test_alone_the_social_terms_cost_nothing(short_evaluation):
+    # The scripted controller ignores the social terms, and with one agent r_social is always 0:
+    # its score with them at their max equals its score with them off, for either w_stop.
+    scr = {(r["w_stop"], r["social_terms"]): r for r in short_evaluation.alone if r["controller"] == "scripted"}
+    assert len(scr) == 4 and len(short_evaluation.alone) == 8
+    for stop in (-0.1, -1.0):
+        assert scr[(stop, "max")]["score"] == scr[(stop, "off")]["score"]
+        assert scr[(stop, "max")]["mean_speed"] > 0
