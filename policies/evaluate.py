@@ -171,10 +171,7 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
         for env, t in ev.table3.items():
             for ctl in ("policy", "scripted"):
                 wr.writerow([env, ctl, *[f"{t[ctl][n]:.2f}" for n in names]])
-    with (out / "adaptation.csv").open("w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=list(ev.adaptation[0]))
-        wr.writeheader()
-        wr.writerows(ev.adaptation)
+    _write_rows(out / "adaptation.csv", ev.adaptation)
     max_coll = max(max(c.values()) for c in ev.collisions.values())
     lines = [f"# Evaluation of the {title}", "",
              f"{N_AGENTS} agents, {STEPS} steps, deterministic actions, env seed {EVAL_SEED} "
@@ -219,10 +216,7 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
     doc = {"table3": ev.table3, "wins": w, "collisions": ev.collisions, "correlations": c,
            "adaptation": ev.adaptation, "speed_sweep": ev.sweep, "alone": ev.alone}
     lines += _alone_section(ev)
-    with (out / "alone.csv").open("w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=list(ev.alone[0]))
-        wr.writeheader()
-        wr.writerows(ev.alone)
+    _write_rows(out / "alone.csv", ev.alone)
     fixed_csv = out / "fixed_w.csv"
     fixed_csv.unlink(missing_ok=True)  # a report without the comparison leaves none from an earlier run
     if ev.fixed_w:
@@ -237,12 +231,16 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
                     wr.writerow([env, name, *(f"{r[k]:.2f}" for k in cols)])
     (out / "evaluation.md").write_text("\n".join(lines))
     (out / "evaluation.json").write_text(json.dumps(doc, indent=1))
-    with (out / "speed_sweep.csv").open("w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=list(ev.sweep[0]))
-        wr.writeheader()
-        wr.writerows(ev.sweep)
+    _write_rows(out / "speed_sweep.csv", ev.sweep)
     _figure(ev, out / "evaluation.png")
     _sweep_figure(ev, out / "speed_sweep.png")
+
+
+def _write_rows(path: Path, rows: list[dict]) -> None:
+    with path.open("w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=list(rows[0]))
+        wr.writeheader()
+        wr.writerows(rows)
 
 
 def _alone_section(ev: Evaluation) -> list[str]:
