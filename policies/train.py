@@ -10,8 +10,11 @@ from __future__ import annotations
 import csv
 import json
 import math
+import multiprocessing
+import os
 import pickle
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,7 +39,8 @@ METRIC_FIELDS = ["wall_s", "env_steps", "updates", "episodes", "episode_return",
 
 def training_world(cfg: TrainConfig, cache: Path | None = None, progress: bool = True) -> World:
     """The layout pool: ``n_mazes`` mazes and ``n_rooms`` rooms, compiled once and cached."""
-    key = {"version": POOL_VERSION, "mazes": cfg.n_mazes, "rooms": cfg.n_rooms, "seed": cfg.seed}
+    key = {"version": POOL_VERSION, "mazes": cfg.n_mazes, "rooms": cfg.n_rooms, "seed": cfg.seed,
+           "growth": cfg.layout_growth}
     if cache is not None and cache.is_file():
         with cache.open("rb") as f:
             stored = pickle.load(f)
@@ -44,10 +48,15 @@ def training_world(cfg: TrainConfig, cache: Path | None = None, progress: bool =
             return stored["world"]
     names = [("maze", cfg.seed * 1000 + i) for i in range(cfg.n_mazes)]
     names += [("room", cfg.seed * 1000 + i) for i in range(cfg.n_rooms)]
-    layouts = [make_layout(n, s) for n, s in tqdm(names, desc="layouts", disable=not progress)]
+    layouts = [make_layout(n, s, cfg.layout_growth) for n, s in tqdm(names, desc="layouts", disable=not progress)]
     from sim.world import compile_layout
 
-    world = World.from_compiled([compile_layout(lay) for lay in tqdm(layouts, desc="compiling", disable=not progress)])
+    # Compiling (distance fields, segment tables) dominates and grows with area: use both cores.
+    with ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1),
+                             mp_context=multiprocessing.get_context("spawn")) as pool:  # no fork after torch
+        compiled = list(tqdm(pool.map(compile_layout, layouts), total=len(layouts), desc="compiling",
+                             disable=not progress))
+    world = World.from_compiled(compiled)
     if cache is not None:
         with cache.open("wb") as f:
             pickle.dump({"key": key, "world": world}, f)

@@ -17,6 +17,8 @@ def train(
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/train_state.pt."),
     seed: int = typer.Option(0, "--seed"),
     n_envs: Optional[int] = typer.Option(None, "--envs", min=1, help="Environments stepped together (default from the config)."),
+    layout_growth: Optional[float] = typer.Option(None, "--layout-growth", min=1.0,
+                                                  help="Enlarge the largest training mazes and rooms by this factor (default from the config)."),
 ):
     """Train the adaptable SAC+GRU policy (Algorithm 1), or a fixed-w one with --fixed."""
     from policies.config import TrainConfig
@@ -32,6 +34,10 @@ def train(
     cfg = TrainConfig(seed=seed, fixed_params=fixed)
     if n_envs is not None:
         cfg.n_envs = n_envs
+    if layout_growth is not None:
+        if resume:
+            raise typer.BadParameter("a resumed run keeps the layouts it started with", param_hint="--layout-growth")
+        cfg.layout_growth = layout_growth
     try:
         path = run(cfg, out, minutes=minutes, resume=resume)
     except ParamsError as exc:

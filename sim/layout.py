@@ -216,14 +216,17 @@ def mixed(seed: int = 0) -> Layout:
 
 # ---------------------------------------------------------------- procedural training worlds
 
-def maze(seed: int) -> Layout:
+def maze(seed: int, growth: float = 1.0) -> Layout:
     """A grid maze (randomised depth-first carving) with extra openings and some clutter.
 
     The seed sets the grid (3-6 x 3-5 cells of 2.2-3 m), how many extra walls are knocked out
-    (loops), and how many small boxes stand in the corridors.
+    (loops), and how many small boxes stand in the corridors. ``growth`` > 1 raises the largest
+    grid to ``round(6 * growth) x round(5 * growth)`` cells; 1 keeps every seed's maze as it was.
     """
+    _check_growth(growth)
     rng = np.random.default_rng(seed)
-    nx, ny = int(rng.integers(3, 7)), int(rng.integers(3, 6))
+    nx = int(rng.integers(3, round(6 * growth) + 1))
+    ny = int(rng.integers(3, round(5 * growth) + 1))
     cell = float(rng.uniform(2.2, 3.0))
     W, H = nx * cell, ny * cell
     # Walls between cells: right[i, j] between (i, j) and (i+1, j); up[i, j] between (i, j) and (i, j+1).
@@ -279,10 +282,15 @@ def maze(seed: int) -> Layout:
     return Layout("maze", seed, (0.0, 0.0, W, H), _segs(segs), tuple(obstacles))
 
 
-def room(seed: int) -> Layout:
-    """A furnished room for training: random size, tables with chairs, a counter-like block."""
+def room(seed: int, growth: float = 1.0) -> Layout:
+    """A furnished room for training: random size, tables with chairs, a counter-like block.
+
+    The room is 8-15 x 7-11 m; ``growth`` > 1 raises the upper ends by that factor and furnishes
+    a larger room in proportion to its area (1 keeps every seed's room as it was).
+    """
+    _check_growth(growth)
     rng = np.random.default_rng(10_000 + seed)
-    W, H = float(rng.uniform(8, 15)), float(rng.uniform(7, 11))
+    W, H = float(rng.uniform(8, 15 * growth)), float(rng.uniform(7, 11 * growth))
     door_x = float(rng.uniform(1.0, W - 2.5))
     walls = box_walls(0, 0, W, H, doors=[("b", door_x, door_x + 1.3)])
     obstacles: list[Obstacle] = [entrance_door(door_x, door_x + 1.3)]
@@ -292,7 +300,9 @@ def room(seed: int) -> Layout:
         cy = float(rng.uniform(length / 2 + 0.8, H - length / 2 - 0.8))
         obstacles.append(Obstacle("counter", rect(W - 1.0, cy, 0.8, length), 1.05))
         placed.append((W - 1.0, cy, length / 2 + 0.6))
-    for _ in range(int(rng.integers(4, 12))):
+    n_tables = int(rng.integers(4, 12))
+    n_tables = int(round(n_tables * max(1.0, W * H / (15 * 11))))
+    for _ in range(n_tables):
         for _try in range(40):
             cx, cy = rng.uniform(1.4, W - 1.4), rng.uniform(1.4, H - 1.4)
             if all(math.hypot(cx - px, cy - py) > pr + 1.0 + rng.uniform(1.2, 2.0) for px, py, pr in placed):
@@ -311,16 +321,29 @@ def room(seed: int) -> Layout:
     return Layout("room", seed, (0.0, 0.0, W, H), _segs(walls), tuple(obstacles))
 
 
+def _check_growth(growth: float) -> None:
+    if not (np.isfinite(growth) and growth >= 1.0):
+        raise LayoutError(f"layout growth must be a finite number >= 1, got {growth!r}")
+
+
 EVALUATION_LAYOUTS = ("structured", "unstructured", "mixed", "cafe")
 _BUILDERS = {"cafe": cafe, "structured": structured, "unstructured": unstructured,
              "mixed": mixed, "maze": maze, "room": room}
 LAYOUT_NAMES = tuple(_BUILDERS)
 
 
-def make_layout(name: str, seed: int = 0) -> Layout:
-    """Build a layout by name; raises :class:`LayoutError` for an unknown name."""
+def make_layout(name: str, seed: int = 0, growth: float = 1.0) -> Layout:
+    """Build a layout by name; raises :class:`LayoutError` for an unknown name.
+
+    ``growth`` enlarges the procedural training layouts (``maze``, ``room``) and must stay 1 for
+    the fixed ones.
+    """
     try:
         builder = _BUILDERS[name]
     except KeyError:
         raise LayoutError(f"unknown layout {name!r}; choose one of {', '.join(_BUILDERS)}") from None
+    if name in ("maze", "room"):
+        return builder(int(seed), growth)
+    if growth != 1.0:
+        raise LayoutError(f"layout {name!r} has a fixed size; growth applies only to maze and room")
     return builder(int(seed))
