@@ -41,3 +41,30 @@ def test_tiny_training_run_writes_metrics_checkpoints_and_resumes(tmp_path):
 def test_fixed_parameter_training_uses_the_same_code(tmp_path):
     path = train(TrainConfig(fixed_params="mid_mid", **TINY), tmp_path / "fixed", minutes=0.05, progress=False)
     assert load_policy(path).meta["name"] == "fixed-mid_mid"
+
+
+def test_the_layout_pool_is_built_at_the_configured_growth(tmp_path):
+    from policies.train import training_world
+
+    cfg = dict(n_mazes=1, n_rooms=1, seed=0)
+    cache = tmp_path / "pool.pkl"
+    small = training_world(TrainConfig(**cfg), cache=cache, progress=False)
+    big = training_world(TrainConfig(layout_growth=1.6, **cfg), cache=cache, progress=False)  # growth is in the cache key
+    assert [c.layout.name for c in big.layouts] == ["maze", "room"]
+    assert big.scan.shape[0] > small.scan.shape[0]  # more grid cells: larger layouts
+    again = training_world(TrainConfig(layout_growth=1.6, **cfg), cache=cache, progress=False)
+    assert again.scan.shape == big.scan.shape
+
+
+def test_cli_refuses_a_new_layout_growth_on_resume(tmp_path):
+    from typer.testing import CliRunner
+
+    from prefnav_cli.main import app
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "train_state.pt").write_bytes(b"")
+    res = CliRunner().invoke(app, ["train", "--out", str(out), "--resume", "--layout-growth", "1.5"])
+    assert res.exit_code == 2 and "--layout-growth" in res.output and "keeps the layouts" in res.output, res.output
+    res = CliRunner().invoke(app, ["train", "--out", str(out), "--layout-growth", "0.5"])
+    assert res.exit_code == 2 and "--layout-growth" in res.output, res.output

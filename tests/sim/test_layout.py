@@ -109,3 +109,29 @@ def test_cafe_goals_are_at_the_counter_and_tables_in_free_space():
     assert point_segment_distance(c.goals, segs).min() >= 0.4
     for ob in c.obstacles:
         assert not points_in_polygon(c.goals, ob.polygon).any()
+
+
+@pytest.mark.parametrize("name", ["maze", "room"])
+def test_growth_one_keeps_every_training_layout_and_growth_enlarges_the_largest(name):
+    for seed in range(4):
+        assert same_layout(make_layout(name, seed), make_layout(name, seed, 1.0))
+    area = lambda lay: (lay.bounds[2] - lay.bounds[0]) * (lay.bounds[3] - lay.bounds[1])  # noqa: E731
+    plain = [area(make_layout(name, s)) for s in range(24)]
+    grown = [area(make_layout(name, s, 1.6)) for s in range(24)]
+    # the default ranges top out at 6 x 5 cells of 3 m (270 m²) and 15 x 11 m (165 m²)
+    assert max(plain) <= {"maze": 270.0, "room": 165.0}[name] + 1e-9
+    assert max(grown) > 1.3 * max(plain) and np.median(grown) > 1.3 * np.median(plain)
+
+
+def test_a_grown_room_is_furnished_in_proportion():
+    plain = [len(make_layout("room", s).obstacles) for s in range(24)]
+    grown = [len(make_layout("room", s, 1.6).obstacles) for s in range(24)]
+    assert np.mean(grown) > 1.3 * np.mean(plain)
+
+
+@pytest.mark.parametrize("name, growth, message", [("maze", 0.5, "growth must be a finite number >= 1"),
+                                                   ("room", float("nan"), "growth must be a finite number >= 1"),
+                                                   ("cafe", 1.6, "'cafe' has a fixed size")])
+def test_bad_growth_is_refused(name, growth, message):
+    with pytest.raises(LayoutError, match=message):
+        make_layout(name, 0, growth)
