@@ -290,6 +290,7 @@ class ClientSession:
     last_poll: float = 0.0
     confirm_until: float = 0.0
     voting: bool = False
+    saved_vote: str | None = None  #: the choice of this client's last stored vote, echoed on the next screen
     dirty_frame: bool = True
     dirty_numbers: bool = True
     dirty_plots: bool = True
@@ -484,7 +485,7 @@ class StudyViewer:
                 self._clear_pair(sess)
                 sess.mode = nxt["status"]
                 done = nxt["status"] == "done"
-                sess.gui["status"].content = "### Done, thank you!" if done else "### Waiting for the next round"
+                sess.gui["status"].content = ("### Done, thank you!" if done else "### Waiting for the next round") + self._saved_line(sess)
                 self._set_visible(sess, False, nxt["message"] + ("" if done else "\n\nYou can keep this page open."))
                 return
             q = nxt["query"]
@@ -541,7 +542,7 @@ class StudyViewer:
         sess.step = min(progress.step, pair.steps)
         sess.voting = False
         g = sess.gui
-        g["status"].content = f"### {pair.title}\n{pair.subtitle}"
+        g["status"].content = f"### {pair.title}\n{pair.subtitle}" + self._saved_line(sess)
         self._set_visible(sess, True, None)
         dt = next(iter(pair.sides.values())).dt
         g["slider"].value = 0.0  # first, so the old value never exceeds the new maximum
@@ -558,6 +559,14 @@ class StudyViewer:
         self._render_frame(sess)
         self._render_numbers(sess)
         self._render_plots(sess)
+
+    @staticmethod
+    def _saved_line(sess: ClientSession) -> str:
+        # The "Thank you!" screen lasts CONFIRM_S; whoever looked away (or a slow browser) still
+        # sees on the next screen that the vote was kept.
+        if sess.saved_vote is None:
+            return ""
+        return f"\n\n✓ Your vote on the last pair, **{sess.saved_vote} is better**, is saved."
 
     def _update_vote_ui(self, sess: ClientSession) -> None:
         g, pair = sess.gui, sess.pair
@@ -818,10 +827,12 @@ class StudyViewer:
                     svc.cast_vote(s, p, qid, choice, request_id)
                 # committed: the vote is acknowledged only now
                 self.notify()
+                sess.saved_vote = choice
                 text = f"### Thank you!\nYour vote **{choice} is better** is saved. The next pair comes in a moment …"
             except ServiceError as exc:
                 log.info("vote on query %s not stored: %s", qid, exc.message)
                 text = f"### This pair is already answered\n{exc.message}"
+                sess.saved_vote = None
             with self._lock:
                 self.progress.pop((sess.participant_id, qid), None)
             self._clear_pair(sess)

@@ -73,8 +73,10 @@ def test_participant_plays_votes_resumes_and_waits(browser, e2e_server, study, a
     expect(vote_a).to_be_enabled(timeout=30_000)  # played to the end
     page.screenshot(path=str(artifacts / "participant-3-watched.png"))
     vote_a.click()
-    expect(viewer.get_by_text("Thank you!")).to_be_visible(timeout=10_000)
+    # The "Thank you!" screen lasts 1.2 s, which a loaded browser can skip over; the
+    # acknowledgement that must be seen is the one that stays on the next pair.
     expect(viewer.get_by_text("Pair 2 of 2 this round")).to_be_visible(timeout=20_000)
+    expect(viewer.get_by_text("Your vote on the last pair, A is better, is saved.")).to_be_visible()
 
     votes = _votes(url, sid)
     assert [(v["participant"], v["query_id"], v["choice"]) for v in votes] == [("p1", first_query, "A")]
@@ -93,6 +95,7 @@ def test_participant_plays_votes_resumes_and_waits(browser, e2e_server, study, a
     page.screenshot(path=str(artifacts / "participant-4-resumed.png"))
     vote_b.click()
     expect(viewer.get_by_text("Waiting for the next round")).to_be_visible(timeout=20_000)
+    expect(viewer.get_by_text("Your vote on the last pair, B is better, is saved.")).to_be_visible()
     page.screenshot(path=str(artifacts / "participant-5-waiting.png"))
 
     votes = _votes(url, sid)
