@@ -19,6 +19,11 @@ Choices where the paper is silent (SPEC "unspecified"), kept consistent everywhe
   0.1 s samples: against the 18 noise-free scan points for obstacles (1 s horizon), and against
   the other agents' squares (extrapolated with their current velocities) within 3 m for the
   social term (4 s horizon; beyond it t_social reads 4 s, the largest w_socialLimit).
+- The obstacle sweep is also checked exactly against the walls and obstacles (the same 1 s of
+  samples): a bin's scan point stands at the bin's centre direction, so a corner up to 10 deg
+  beside it could enter the square unseen, and a robot crept into table corners (3.4
+  collisions per agent per 500 steps at one baseline w). A real lidar has far more rays than
+  the 18 bins the policy observes; the observation is unchanged.
 - Emergency stop: obstacle TTC < 1 s or agent TTC < 1 s: linear velocity 0 this step, r_stop.
   It also fires when the commanded turn alone would swing a corner of the square into a
   segment or another robot (checked exactly); then the turn is held too (v = omega = 0).
@@ -266,6 +271,8 @@ class NavEnv:
         ttc_obstacle = self._ttc_obstacles(v_cmd, om_cmd, ego)
         t_social = self._ttc_agents(v_cmd, om_cmd, d, dist2, cos_th, sin_th, ego)
         stop = (ttc_obstacle < STOP_TTC) | (t_social < STOP_TTC)
+        clearance = self._static_clearance(old_pos)
+        stop |= self._sweep_touches_static(v_cmd, ego, old_pos, old_th, cos_th, sin_th, clearance, stop)
 
         # Velocity limits: angular at +-w_accW; linear up at w_accV, down at DECEL.
         dv_up, dv_dn = w[..., P.ACC_V] * DT, DECEL * DT
@@ -275,7 +282,6 @@ class NavEnv:
         # A turn that would swing a corner into something fires the emergency stop as well and
         # is held: the robot halts (v = omega = 0) instead of touching. Backing out straight is
         # always possible, so this never traps a robot.
-        clearance = self._static_clearance(old_pos)
         # Unless a turn is held, the robots move with these velocities: the exact static tests
         # of the turns (current position, new heading) and of the moves (new pose) run as one
         # batch; a held turn redoes its robot's move test below.
@@ -378,6 +384,44 @@ class NavEnv:
         per_bin = np.full(r.shape, np.inf)
         per_bin[mask] = first
         return per_bin.min(axis=-1)
+
+    def _sweep_touches_static(self, v, ego, pos, th, cos_th, sin_th, clearance, stop) -> np.ndarray:
+        """Robots whose commanded square touches a wall or obstacle within STOP_TTC, by the exact
+        pose test at the sweep times: ``(E, N)`` bool.
+
+        The scan-point estimate places each bin's minimum at the bin's centre direction, up to
+        10 degrees off: a table corner between two centres, 0.3 m away, came inside the square
+        unseen and the robot drove into it (a real lidar has many more rays than the 18 bins the
+        policy observes). Only robots not ``stop``ped already that can reach a segment within
+        STOP_TTC are swept.
+        """
+        out = np.zeros((self.E, self.N), bool)
+        e, i = _nonzero(~stop & (clearance < np.abs(v) * STOP_TTC + ROBOT_HALF * math.sqrt(2) + 1e-3))
+        if len(e) == 0:
+            return out
+        K = len(_OBSTACLE_TAUS)
+        x, y, dth = ego[0, e, i, :K], ego[1, e, i, :K], ego[2, e, i, :K]  # (C, K) robot frame
+        c, s = cos_th[e, i][:, None], sin_th[e, i][:, None]
+        px = pos[e, i, 0][:, None] + x * c - y * s
+        py = pos[e, i, 1][:, None] + x * s + y * c
+        # Per swept pose: off the grid it has crossed the boundary (hit); on it, only poses within
+        # a half-diagonal of a segment (the cell clearance bound) get the exact test.
+        w = self.world
+        ee = np.repeat(e, K)
+        lid = self.layout_id[ee]
+        pts = np.stack([px.ravel(), py.ravel()], axis=1)
+        f = (pts - w.origin[lid]) / CELL
+        ix, iy = np.floor(f[:, 0]).astype(np.int64), np.floor(f[:, 1]).astype(np.int64)
+        nx, ny = w.nx[lid], w.ny[lid]
+        hit = (ix < 0) | (iy < 0) | (ix >= nx) | (iy >= ny)
+        on = np.flatnonzero(~hit)
+        off = np.hypot(f[on, 0] - ix[on] - 0.5, f[on, 1] - iy[on] - 0.5) * CELL
+        clear = w.clearance[w.cell_offset[lid[on]] + ix[on] * ny[on] + iy[on]] - off
+        test = on[clear < ROBOT_HALF * math.sqrt(2) + 1e-3]
+        if len(test):
+            hit[test] = self._overlaps_static(ee[test], pts[test], (th[e, i][:, None] + dth).ravel()[test])
+        out[e, i] = hit.reshape(len(e), K).any(axis=1)
+        return out
 
     def _ttc_agents(self, v: np.ndarray, om: np.ndarray, d: np.ndarray, dist2: np.ndarray,
                     cos_th: np.ndarray, sin_th: np.ndarray, ego=None) -> np.ndarray:

@@ -5,11 +5,13 @@ import math
 
 import numpy as np
 import pytest
-from simtest_helpers import ROOM, action_for, make_env, place
+from simtest_helpers import ROOM, action_for, make_env, place, square_room
 
 from sim import params as P
-from sim.env import DT, ROBOT_HALF, NavEnv
+from sim.bank import World
+from sim.env import DT, ROBOT_HALF, NavEnv, command_to_velocity
 from sim.geometry import point_segment_distance, square_corners, squares_overlap
+from sim.layout import Obstacle, rect
 
 W = P.BASELINES["mid_mid"]
 
@@ -85,7 +87,9 @@ def test_no_robot_inside_anything_after_random_steps(world_name, steps, request)
         flat = squares_touch_segments(env.pos.reshape(-1, 2), env.theta.ravel(), segs)
         assert not flat.any(), f"step {t}: robot {np.flatnonzero(flat)} inside a wall or obstacle"
         assert robots_overlap(env) == 0, f"step {t}: robots overlap"
-    assert collisions > 0 and stops > 0  # the test did push robots into things
+    # The test did push robots into things: the emergency stop fired (it now sees corners
+    # between scan bins, so contacts are rare; the revert path has its own test below).
+    assert stops > 0
 
 
 def test_spawns_never_touch_anything(cafe_world):
@@ -95,6 +99,48 @@ def test_spawns_never_touch_anything(cafe_world):
         env.reset()
         assert not squares_touch_segments(env.pos.reshape(-1, 2), env.theta.ravel(), segs).any()
         assert robots_overlap(env) == 0
+
+
+def _rod_world(tip, length: float = 0.4, width: float = 0.01, angle: float = math.pi / 4) -> World:
+    """A thin rod (a chair leg, a table edge seen end-on) whose end is at ``tip``, pointing away at ``angle``."""
+    cx, cy = tip[0] + 0.5 * length * math.cos(angle), tip[1] + 0.5 * length * math.sin(angle)
+    return World.build(square_room(obstacles=[Obstacle("rod", rect(cx, cy, length, width, angle), 0.7)]))
+
+
+def test_a_corner_between_two_scan_bin_centres_fires_the_emergency_stop():
+    # The end of a 1 cm rod 0.355 m away at 43 degrees: 1 cm ahead of the front edge (0.355 cos
+    # 43° = 0.260) and inside the side edges (0.355 sin 43° = 0.242); the rod points away at 45°,
+    # so rays see it only between 43° and 45°. Its bin (40°-60°) places the reading at the
+    # centre, 50°, 0.272 to the side: outside the square's path. Creeping forward at 0.1 m/s would touch
+    # it in the first step (1.5 cm); the exact sweep stops the robot first.
+    robot = np.array([3.0, 4.0])
+    tip = robot + 0.355 * np.array([math.cos(math.radians(43.0)), math.sin(math.radians(43.0))])
+    creep = action_for(0.1, 0.0, W).reshape(1, 1, 2)
+    env = make_env(_rod_world(tip), w=W)
+    place(env, [robot], [0.0], v=0.1)
+    assert np.isinf(env._ttc_obstacles(*command_to_velocity(creep, env.w)))  # the scan points miss it
+    out = env.step(creep)
+    assert out.stop[0, 0] and not out.collision[0, 0]
+    assert env.v[0, 0] == 0.0 and out.parts["stop"][0, 0] == W[P.STOP]
+    np.testing.assert_array_equal(env.pos[0, 0], robot)
+    # With the rod 5 cm further to the side (0.292 m, outside the path) the same creep is free.
+    env = make_env(_rod_world(tip + np.array([0.0, 0.05])), w=W)
+    place(env, [robot], [0.0], v=0.1)
+    out = env.step(creep)
+    assert not out.stop[0, 0] and env.v[0, 0] == pytest.approx(0.1)
+
+
+def test_braking_into_a_wall_is_a_collision_reverted_to_the_old_pose(room_world):
+    # At 0.6 m/s, commanding a stop (no e-stop: the commanded motion is none), the robot brakes
+    # at 2 m/s² and still moves 0.6 * 0.15 - 0.5 * 2 * 0.15² ... about 6 cm: 3 cm from the wall it
+    # touches. The step is reverted, counted as a collision, and r_stop is given.
+    env = make_env(room_world, w=W)
+    p0 = np.array([ROOM - 0.25 - 0.03, ROOM / 2])
+    place(env, [p0], [0.0], v=0.6)
+    out = env.step(action_for(0.0, 0.0, W).reshape(1, 1, 2))
+    assert out.collision[0, 0] and not out.stop[0, 0]
+    np.testing.assert_array_equal(env.pos[0, 0], p0)
+    assert env.v[0, 0] == 0.0 and out.parts["stop"][0, 0] == W[P.STOP]
 
 
 def test_turning_a_corner_into_a_wall_is_held_by_the_emergency_stop(room_world):
