@@ -26,7 +26,7 @@ class TrainConfig:
     episode_steps: int = 1000  #: T: episodes truncate here
     n_mazes: int = 32  #: procedural mazes in the training pool
     n_rooms: int = 32  #: procedural furnished rooms in the pool (cafe-like, never the cafe)
-    layout_growth: float = 1.0  #: >1 enlarges the largest mazes and rooms (sim.layout), so that 10 agents are sometimes sparse: at 1 another agent was nearly always near and the policy learned "heavy w_social -> stop" as a prior
+    layout_growth: float = 1.0  #: 1-2: raises the upper ends of the maze and room sizes by this (sim.layout; the largest area by its square), so that 10 agents are sometimes sparse: at 1 another agent was nearly always near and the policy learned "heavy w_social -> stop" as a prior
     fixed_params: str | None = None  #: baseline name: train a fixed-w policy (Table III comparison)
 
     gamma: float = 0.99

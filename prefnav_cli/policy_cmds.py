@@ -1,6 +1,8 @@
 """``prefnav train`` and ``prefnav evaluate``."""
 from __future__ import annotations
 
+import json
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -17,14 +19,16 @@ def train(
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/train_state.pt."),
     seed: int = typer.Option(0, "--seed"),
     n_envs: Optional[int] = typer.Option(None, "--envs", min=1, help="Environments stepped together (default from the config)."),
-    layout_growth: Optional[float] = typer.Option(None, "--layout-growth", min=1.0,
-                                                  help="Enlarge the largest training mazes and rooms by this factor (default from the config)."),
+    layout_growth: Optional[float] = typer.Option(None, "--layout-growth",
+                                                  help="Raise the upper ends of the training maze and room sizes by this factor, 1 to 2 "
+                                                       "(default from the config; a resumed run keeps its own)."),
 ):
     """Train the adaptable SAC+GRU policy (Algorithm 1), or a fixed-w one with --fixed."""
     from policies.config import TrainConfig
     from policies.train import train as run
     from sim import params as P
     from sim.errors import ParamsError
+    from sim.layout import MAX_GROWTH
 
     if fixed is not None:
         if fixed not in P.BASELINES:
@@ -35,8 +39,15 @@ def train(
     if n_envs is not None:
         cfg.n_envs = n_envs
     if layout_growth is not None:
+        if not (math.isfinite(layout_growth) and 1.0 <= layout_growth <= MAX_GROWTH):
+            raise typer.BadParameter(f"must be a number from 1 to {MAX_GROWTH:g}, got {layout_growth}",
+                                     param_hint="--layout-growth")
         if resume:
-            raise typer.BadParameter("a resumed run keeps the layouts it started with", param_hint="--layout-growth")
+            saved = json.loads((out / "config.json").read_text()).get("layout_growth", 1.0) \
+                if (out / "config.json").is_file() else None
+            if saved != layout_growth:
+                raise typer.BadParameter(f"a resumed run keeps the layouts it started with (growth {saved})",
+                                         param_hint="--layout-growth")
         cfg.layout_growth = layout_growth
     try:
         path = run(cfg, out, minutes=minutes, resume=resume)

@@ -825,9 +825,13 @@ class StudyViewer:
                 with self.db.session() as s:
                     p = s.get(Participant, sess.participant_id)
                     svc.cast_vote(s, p, qid, choice, request_id)
-                # committed: the vote is acknowledged only now
-                self.notify()
+                # committed: the vote is acknowledged only now (before the notification, which
+                # only wakes the worker and must not cost the acknowledgement if it fails)
                 sess.saved_vote = choice
+                try:
+                    self.notify()
+                except Exception:  # noqa: BLE001 - the worker also polls; the vote is stored
+                    log.exception("could not wake the worker after the vote on query %s", qid)
                 text = f"### Thank you!\nYour vote **{choice} is better** is saved. The next pair comes in a moment …"
             except ServiceError as exc:
                 log.info("vote on query %s not stored: %s", qid, exc.message)

@@ -16,15 +16,15 @@ Choices where the paper is silent (SPEC "unspecified"), kept consistent everywhe
 
 - Linear velocity rises toward the command at w_accV and falls at 2 m/s^2 (also into reverse).
 - Time to collision (TTC) sweeps the 0.5 m square along the commanded (v, omega) arc in
-  0.1 s samples: against the 18 noise-free scan points for obstacles (1 s horizon), and against
-  the other agents' squares (extrapolated with their current velocities) within 3 m for the
-  social term (4 s horizon; beyond it t_social reads 4 s, the largest w_socialLimit).
-- The obstacle sweep is also checked exactly against the walls and obstacles (the same 1 s of
-  samples): a bin's scan point stands at the bin's centre direction, so a corner up to 10 deg
-  beside it could enter the square unseen, and a robot crept into table corners (3.4
-  collisions per agent per 500 steps at one baseline w). A real lidar has far more rays than
-  the 18 bins the policy observes; the observation is unchanged.
-- Emergency stop: obstacle TTC < 1 s or agent TTC < 1 s: linear velocity 0 this step, r_stop.
+  0.1 s samples: against the walls and obstacles themselves, by the exact square-segment test
+  (1 s horizon), and against the other agents' squares (extrapolated with their current
+  velocities) within 3 m for the social term (4 s horizon; beyond it t_social reads 4 s, the
+  largest w_socialLimit). SPEC §2 names the scan points for obstacles; the 18 bins' points,
+  each at its bin's centre direction, let table corners into the square unseen and put a wall
+  beside the robot inside it (see :meth:`NavEnv._sweep_touches_static`). A real lidar has far
+  more rays than the 18 bins the policy observes; the observation is unchanged.
+- Emergency stop: the obstacle sweep touches something within 1 s or agent TTC < 1 s: linear
+  velocity 0 this step, r_stop.
   It also fires when the commanded turn alone would swing a corner of the square into a
   segment or another robot (checked exactly); then the turn is held too (v = omega = 0).
   Without this, a robot stopped close to a wall "collides" by turning in place, which the
@@ -74,7 +74,6 @@ SPAWN_JITTER = 0.03  #: uniform jitter (m) of a spawn around its cell centre, pe
 SPAWN_CLEARANCE = ROBOT_HALF * math.sqrt(2) + SPAWN_JITTER * math.sqrt(2) + 0.01
 SCAN_EXACT_SPREAD = 0.3  #: table cells disagreeing by more (m) -> the exact bin instead (see _scan)
 BIN_CENTERS = np.deg2rad(-180.0 + 20.0 * (np.arange(N_BINS) + 0.5))
-_BIN_COS, _BIN_SIN = np.cos(BIN_CENTERS), np.sin(BIN_CENTERS)
 _BIN_START = (20 * np.arange(N_BINS) + 180) % 360  #: first ray of each bin relative to the heading (deg)
 #: scan table corners of a bilinear lookup: x steps (times ny * N_ANGLES) and y offsets
 _CORNER_X = np.array([0, 1, 0, 1]).reshape(4, 1, 1, 1)
@@ -268,9 +267,8 @@ class NavEnv:
 
         # The commanded arc once: the obstacle sweep uses its first taus (the same times).
         ego = _arc(v_cmd, om_cmd, SOCIAL_TAUS)
-        ttc_obstacle = self._ttc_obstacles(v_cmd, om_cmd, ego)
         t_social = self._ttc_agents(v_cmd, om_cmd, d, dist2, cos_th, sin_th, ego)
-        stop = (ttc_obstacle < STOP_TTC) | (t_social < STOP_TTC)
+        stop = t_social < STOP_TTC
         clearance = self._static_clearance(old_pos)
         stop |= self._sweep_touches_static(v_cmd, ego, old_pos, old_th, cos_th, sin_th, clearance, stop)
 
@@ -280,8 +278,9 @@ class NavEnv:
         dom = w[..., P.ACC_W] * DT
         om_new = _clip(om_cmd, self.om - dom, self.om + dom)
         # A turn that would swing a corner into something fires the emergency stop as well and
-        # is held: the robot halts (v = omega = 0) instead of touching. Backing out straight is
-        # always possible, so this never traps a robot.
+        # is held: the robot halts (v = omega = 0) instead of touching. A straight move is stopped
+        # only if its own 1 s sweep touches something, so a robot can always creep or back away
+        # from what it faces unless it is boxed in at both ends.
         # Unless a turn is held, the robots move with these velocities: the exact static tests
         # of the turns (current position, new heading) and of the moves (new pose) run as one
         # batch; a held turn redoes its robot's move test below.
@@ -356,44 +355,17 @@ class NavEnv:
 
     # ------------------------------------------------------------------ pieces
 
-    def _ttc_obstacles(self, v: np.ndarray, om: np.ndarray, ego=None) -> np.ndarray:
-        """First time (s) the commanded sweep puts a scan point inside the square; inf if none.
-
-        Only scan points within reach are swept: in STOP_TTC the centre moves at most |v| STOP_TTC
-        and the square reaches its half-diagonal further.
-        """
-        r = self.clean_scan  # (E, N, B)
-        reach = np.minimum(np.abs(v) * STOP_TTC + ROBOT_HALF * math.sqrt(2), MAX_RANGE)
-        mask = r < reach[..., None]
-        e, n, b = _nonzero(mask)
-        if len(e) == 0:
-            return np.full((self.E, self.N), np.inf)
-        taus = _OBSTACLE_TAUS  # (K,)
-        K = len(taus)
-        # The arc once per agent (``ego``: :func:`_arc` at SOCIAL_TAUS, whose first K are
-        # these taus), then per candidate scan point.
-        if ego is None:
-            ego = _arc(v, om, SOCIAL_TAUS)
-        a = e * self.N + n
-        x, y, _, c, s = ego.reshape(5, -1, len(SOCIAL_TAUS))[:, :, :K].take(a, axis=1)
-        rb = r[mask][:, None]
-        dx, dy = rb * _BIN_COS[b][:, None] - x, rb * _BIN_SIN[b][:, None] - y
-        inside = (np.abs(dx * c + dy * s) <= ROBOT_HALF) & (np.abs(-dx * s + dy * c) <= ROBOT_HALF)
-        # First inside time (taus increase) per point, then the minimum over the agent's points.
-        first = np.where(inside, taus, np.inf).min(axis=-1)
-        per_bin = np.full(r.shape, np.inf)
-        per_bin[mask] = first
-        return per_bin.min(axis=-1)
-
     def _sweep_touches_static(self, v, ego, pos, th, cos_th, sin_th, clearance, stop) -> np.ndarray:
-        """Robots whose commanded square touches a wall or obstacle within STOP_TTC, by the exact
-        pose test at the sweep times: ``(E, N)`` bool.
+        """The obstacle part of the emergency stop: robots whose commanded square touches a wall
+        or obstacle within STOP_TTC, by the exact pose test at the 0.1 s sweep samples: ``(E, N)``
+        bool. Only robots not ``stop``ped already that can reach a segment within STOP_TTC are
+        swept.
 
-        The scan-point estimate places each bin's minimum at the bin's centre direction, up to
-        10 degrees off: a table corner between two centres, 0.3 m away, came inside the square
-        unseen and the robot drove into it (a real lidar has many more rays than the 18 bins the
-        policy observes). Only robots not ``stop``ped already that can reach a segment within
-        STOP_TTC are swept.
+        It replaced a sweep against the 18 scan points, each standing at its bin's centre
+        direction, up to 10 degrees from where the reading came from. That both missed table
+        corners between two centres (robots crept into them: 3.4 collisions per agent per 500
+        steps at one baseline w) and put a wall running beside the robot inside its square, so
+        a robot within a few cm of a wall was stopped whatever it commanded, backing out too.
         """
         out = np.zeros((self.E, self.N), bool)
         e, i = _nonzero(~stop & (clearance < np.abs(v) * STOP_TTC + ROBOT_HALF * math.sqrt(2) + 1e-3))

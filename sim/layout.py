@@ -38,7 +38,8 @@ class Layout:
     """Geometry of one world.
 
     Attributes:
-        name, seed: what made it; ``make_layout(name, seed)`` rebuilds it exactly.
+        name, seed: what made it; ``make_layout(name, seed)`` rebuilds it exactly (for a
+            training layout built with ``growth`` > 1, ``make_layout(name, seed, growth)``).
         bounds: ``(xmin, ymin, xmax, ymax)`` of the walkable area (metres).
         walls: ``(K, 4)`` wall segments ``x1, y1, x2, y2``.
         obstacles: polygons inside the area.
@@ -220,8 +221,9 @@ def maze(seed: int, growth: float = 1.0) -> Layout:
     """A grid maze (randomised depth-first carving) with extra openings and some clutter.
 
     The seed sets the grid (3-6 x 3-5 cells of 2.2-3 m), how many extra walls are knocked out
-    (loops), and how many small boxes stand in the corridors. ``growth`` > 1 raises the largest
-    grid to ``round(6 * growth) x round(5 * growth)`` cells; 1 keeps every seed's maze as it was.
+    (loops), and how many small boxes stand in the corridors. ``growth`` > 1 raises the upper end
+    of the grid to ``round(6 * growth) x round(5 * growth)`` cells, so every seed draws anew; 1
+    keeps every seed's maze as it was.
     """
     _check_growth(growth)
     rng = np.random.default_rng(seed)
@@ -285,8 +287,9 @@ def maze(seed: int, growth: float = 1.0) -> Layout:
 def room(seed: int, growth: float = 1.0) -> Layout:
     """A furnished room for training: random size, tables with chairs, a counter-like block.
 
-    The room is 8-15 x 7-11 m; ``growth`` > 1 raises the upper ends by that factor and furnishes
-    a larger room in proportion to its area (1 keeps every seed's room as it was).
+    The room is 8-15 x 7-11 m; ``growth`` > 1 raises the upper ends by that factor (every seed
+    draws anew) and furnishes a larger room in proportion to its area (1 keeps every seed's room
+    as it was).
     """
     _check_growth(growth)
     rng = np.random.default_rng(10_000 + seed)
@@ -321,9 +324,14 @@ def room(seed: int, growth: float = 1.0) -> Layout:
     return Layout("room", seed, (0.0, 0.0, W, H), _segs(walls), tuple(obstacles))
 
 
+#: largest layout growth: the compiled scan tables take about 72 kB per m², so a pool of 64
+#: layouts at growth 1.6 is already about 3 GB (area, and memory, grow with its square)
+MAX_GROWTH = 2.0
+
+
 def _check_growth(growth: float) -> None:
-    if not (np.isfinite(growth) and growth >= 1.0):
-        raise LayoutError(f"layout growth must be a finite number >= 1, got {growth!r}")
+    if not (np.isfinite(growth) and 1.0 <= growth <= MAX_GROWTH):
+        raise LayoutError(f"layout growth must be a finite number in [1, {MAX_GROWTH:g}], got {growth!r}")
 
 
 EVALUATION_LAYOUTS = ("structured", "unstructured", "mixed", "cafe")

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
 import torch
 
 from policies.config import NetConfig, TrainConfig
@@ -43,7 +44,7 @@ def test_fixed_parameter_training_uses_the_same_code(tmp_path):
     assert load_policy(path).meta["name"] == "fixed-mid_mid"
 
 
-def test_the_layout_pool_is_built_at_the_configured_growth(tmp_path):
+def test_the_layout_pool_is_built_at_the_configured_growth(tmp_path, monkeypatch):
     from policies.train import training_world
 
     cfg = dict(n_mazes=1, n_rooms=1, seed=0)
@@ -52,19 +53,30 @@ def test_the_layout_pool_is_built_at_the_configured_growth(tmp_path):
     big = training_world(TrainConfig(layout_growth=1.6, **cfg), cache=cache, progress=False)  # growth is in the cache key
     assert [c.layout.name for c in big.layouts] == ["maze", "room"]
     assert big.scan.shape[0] > small.scan.shape[0]  # more grid cells: larger layouts
+
+    def no_compiling(*args, **kwargs):
+        raise AssertionError("the cached pool should have been read, not compiled again")
+
+    monkeypatch.setattr("policies.train.ProcessPoolExecutor", no_compiling)
     again = training_world(TrainConfig(layout_growth=1.6, **cfg), cache=cache, progress=False)
-    assert again.scan.shape == big.scan.shape
+    assert np.array_equal(again.scan, big.scan)
 
 
-def test_cli_refuses_a_new_layout_growth_on_resume(tmp_path):
+def test_cli_refuses_a_bad_or_changed_layout_growth_before_training(tmp_path):
+    import json
+
     from typer.testing import CliRunner
 
     from prefnav_cli.main import app
 
     out = tmp_path / "run"
     out.mkdir()
-    (out / "train_state.pt").write_bytes(b"")
-    res = CliRunner().invoke(app, ["train", "--out", str(out), "--resume", "--layout-growth", "1.5"])
-    assert res.exit_code == 2 and "--layout-growth" in res.output and "keeps the layouts" in res.output, res.output
-    res = CliRunner().invoke(app, ["train", "--out", str(out), "--layout-growth", "0.5"])
-    assert res.exit_code == 2 and "--layout-growth" in res.output, res.output
+    (out / "train_state.pt").write_bytes(b"")  # never read: each call is refused first
+    (out / "config.json").write_text(json.dumps(TrainConfig(layout_growth=1.2).to_dict()))
+    for args, message in ((["--resume", "--layout-growth", "1.5"], "keeps the layouts it started with (growth 1.2)"),
+                          (["--layout-growth", "0.5"], "from 1 to 2"),
+                          (["--layout-growth", "nan"], "from 1 to 2"),
+                          (["--layout-growth", "2.5"], "from 1 to 2")):
+        res = CliRunner().invoke(app, ["train", "--out", str(out), *args], env={"COLUMNS": "250"})
+        assert res.exit_code == 2 and "--layout-growth" in res.output and message in res.output, (args, res.output)
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "train_state.pt"]

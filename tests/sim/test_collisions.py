@@ -9,7 +9,7 @@ from simtest_helpers import ROOM, action_for, make_env, place, square_room
 
 from sim import params as P
 from sim.bank import World
-from sim.env import DT, ROBOT_HALF, NavEnv, command_to_velocity
+from sim.env import _OBSTACLE_TAUS, DT, ROBOT_HALF, SOCIAL_TAUS, NavEnv, _arc
 from sim.geometry import point_segment_distance, square_corners, squares_overlap
 from sim.layout import Obstacle, rect
 
@@ -107,32 +107,86 @@ def _rod_world(tip, length: float = 0.4, width: float = 0.01, angle: float = mat
     return World.build(square_room(obstacles=[Obstacle("rod", rect(cx, cy, length, width, angle), 0.7)]))
 
 
-def test_a_corner_between_two_scan_bin_centres_fires_the_emergency_stop():
-    # The end of a 1 cm rod 0.355 m away at 43 degrees: 1 cm ahead of the front edge (0.355 cos
-    # 43° = 0.260) and inside the side edges (0.355 sin 43° = 0.242); the rod points away at 45°,
-    # so rays see it only between 43° and 45°. Its bin (40°-60°) places the reading at the
-    # centre, 50°, 0.272 to the side: outside the square's path. Creeping forward at 0.1 m/s would touch
-    # it in the first step (1.5 cm); the exact sweep stops the robot first.
+def _rotated(p, heading: float, about=np.zeros(2)):
+    c, s = math.cos(heading), math.sin(heading)
+    q = np.asarray(p, dtype=np.float64) - about
+    return about + np.array([c * q[0] - s * q[1], s * q[0] + c * q[1]])
+
+
+@pytest.mark.parametrize("heading", [0.0, 2.1])
+def test_a_corner_between_two_scan_bin_centres_fires_the_emergency_stop(heading):
+    # In the robot's frame: the end of a 1 cm rod 0.355 m away at 43 degrees, 1 cm ahead of the
+    # front edge (0.355 cos 43° = 0.260) and inside the side edges (0.355 sin 43° = 0.242); the
+    # rod points away at 45°, so rays see it only between about 42° and 44.5°. Its bin (40°-60°)
+    # read at the bin centre, 50°, would be 0.272 to the side, outside the square's path: the
+    # old scan-point sweep let the robot creep into it. Creeping forward at 0.1 m/s touches it in
+    # the first step (1.5 cm); the exact sweep stops the robot first. The scene is turned with
+    # the robot's heading, so the robot-to-world rotation of the sweep is exercised.
     robot = np.array([3.0, 4.0])
-    tip = robot + 0.355 * np.array([math.cos(math.radians(43.0)), math.sin(math.radians(43.0))])
+    tip = robot + _rotated(0.355 * np.array([math.cos(math.radians(43.0)), math.sin(math.radians(43.0))]), heading)
     creep = action_for(0.1, 0.0, W).reshape(1, 1, 2)
-    env = make_env(_rod_world(tip), w=W)
-    place(env, [robot], [0.0], v=0.1)
-    assert np.isinf(env._ttc_obstacles(*command_to_velocity(creep, env.w)))  # the scan points miss it
+    env = make_env(_rod_world(tip, angle=math.pi / 4 + heading), w=W)
+    place(env, [robot], [heading], v=0.1)
     out = env.step(creep)
     assert out.stop[0, 0] and not out.collision[0, 0]
     assert env.v[0, 0] == 0.0 and out.parts["stop"][0, 0] == W[P.STOP]
     np.testing.assert_array_equal(env.pos[0, 0], robot)
     # With the rod 5 cm further to the side (0.292 m, outside the path) the same creep is free.
-    env = make_env(_rod_world(tip + np.array([0.0, 0.05])), w=W)
-    place(env, [robot], [0.0], v=0.1)
+    env = make_env(_rod_world(tip + _rotated([0.0, 0.05], heading), angle=math.pi / 4 + heading), w=W)
+    place(env, [robot], [heading], v=0.1)
     out = env.step(creep)
     assert not out.stop[0, 0] and env.v[0, 0] == pytest.approx(0.1)
 
 
+@pytest.mark.parametrize("v", [0.3, -0.2])
+def test_a_wall_alongside_stops_no_straight_move(room_world, v):
+    # Parallel to the wall y = ROOM with a 1 cm gap: moving along it, forward or back, touches
+    # nothing, so no emergency stop (the 18 scan points put this wall inside the square).
+    env = make_env(room_world, w=W)
+    p0 = np.array([ROOM / 2, ROOM - 0.25 - 0.01])
+    place(env, [p0], [0.0], v=v)
+    out = env.step(action_for(v, 0.0, W).reshape(1, 1, 2))
+    assert not out.stop[0, 0] and not out.collision[0, 0]
+    assert env.pos[0, 0, 0] == pytest.approx(p0[0] + v * DT) and env.pos[0, 0, 1] == p0[1]
+
+
+def test_the_obstacle_sweep_matches_a_brute_force_check(cafe_world):
+    # Random free poses and commands (turning included) in the cafe: the emergency stop's sweep
+    # against the independent square-segment test at each 0.1 s sample of the commanded arc; a
+    # sample outside the room counts as touching (it crossed a wall).
+    lay = cafe_world.layouts[0]
+    segs = lay.segments
+    x0, y0, x1, y1 = lay.layout.bounds
+    rng = np.random.default_rng(1)
+    C = 400
+    pos = lay.cell_center(rng.choice(lay.free_nodes, C)) + rng.uniform(-0.05, 0.05, (C, 2))
+    th = rng.uniform(-math.pi, math.pi, C)
+    free = ~squares_touch_segments(pos, th, segs, ROBOT_HALF)
+    C = free.sum() // 10 * 10
+    pos, th = pos[free][:C], th[free][:C]
+    env = NavEnv(cafe_world, n_envs=C // 10, n_agents=10, seed=0)  # the robots never step: no overlap test
+    env.reset(W)
+    env.pos, env.theta = pos.reshape(-1, 10, 2).copy(), th.reshape(-1, 10).copy()
+    v, om = rng.uniform(-0.2, 1.2, (C // 10, 10)), rng.uniform(-1.5, 1.5, (C // 10, 10))
+    ego = _arc(v, om, SOCIAL_TAUS)
+    got = env._sweep_touches_static(v, ego, env.pos, env.theta, np.cos(env.theta), np.sin(env.theta),
+                                    env._static_clearance(env.pos), np.zeros(v.shape, bool)).ravel()
+    ego = ego.reshape(5, 1, C, -1)
+    K = len(_OBSTACLE_TAUS)
+    x, y, dth = ego[0, 0, :, :K], ego[1, 0, :, :K], ego[2, 0, :, :K]
+    c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+    px, py = pos[:, :1] + x * c - y * s, pos[:, 1:] + x * s + y * c
+    touch = squares_touch_segments(np.stack([px.ravel(), py.ravel()], 1), (th[:, None] + dth).ravel(), segs,
+                                   ROBOT_HALF).reshape(C, K)
+    outside = (px < x0) | (py < y0) | (px > x1) | (py > y1)
+    expected = (touch | outside).any(axis=1)
+    assert 0.05 * C < expected.sum() < 0.95 * C  # both outcomes are well represented
+    np.testing.assert_array_equal(got, expected)
+
+
 def test_braking_into_a_wall_is_a_collision_reverted_to_the_old_pose(room_world):
     # At 0.6 m/s, commanding a stop (no e-stop: the commanded motion is none), the robot brakes
-    # at 2 m/s² and still moves 0.6 * 0.15 - 0.5 * 2 * 0.15² ... about 6 cm: 3 cm from the wall it
+    # at 2 m/s² to 0.3 m/s and moves at that for the step, 4.5 cm: 3 cm from the wall it
     # touches. The step is reverted, counted as a collision, and r_stop is given.
     env = make_env(room_world, w=W)
     p0 = np.array([ROOM - 0.25 - 0.03, ROOM / 2])

@@ -1,6 +1,8 @@
 """Layouts: deterministic geometry from (name, seed); the cafe as the issue describes it."""
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
 
@@ -111,10 +113,20 @@ def test_cafe_goals_are_at_the_counter_and_tables_in_free_space():
         assert not points_in_polygon(c.goals, ob.polygon).any()
 
 
+#: digests of seeds 0-3 from the generator before layout growth existed (commit 85c6af4): the
+#: shipped policy was trained on these layouts, so growth 1 must keep them bit for bit
+BEFORE_GROWTH = {"maze": ["751df57c03ca2986", "17c017ee185bfc65", "08a8c931d00583fb", "9084fe75c002429e"],
+                 "room": ["d6c148bb481dec23", "a99713b2230506bb", "066dab50513dee83", "650cb89ecd757aec"]}
+
+
+def _digest(lay) -> str:
+    raw = np.asarray(lay.bounds, float).tobytes() + np.ascontiguousarray(lay.segments()).tobytes()
+    return hashlib.sha256(raw).hexdigest()[:16]
+
+
 @pytest.mark.parametrize("name", ["maze", "room"])
 def test_growth_one_keeps_every_training_layout_and_growth_enlarges_the_largest(name):
-    for seed in range(4):
-        assert same_layout(make_layout(name, seed), make_layout(name, seed, 1.0))
+    assert [_digest(make_layout(name, seed, 1.0)) for seed in range(4)] == BEFORE_GROWTH[name]
     area = lambda lay: (lay.bounds[2] - lay.bounds[0]) * (lay.bounds[3] - lay.bounds[1])  # noqa: E731
     plain = [area(make_layout(name, s)) for s in range(24)]
     grown = [area(make_layout(name, s, 1.6)) for s in range(24)]
@@ -129,8 +141,9 @@ def test_a_grown_room_is_furnished_in_proportion():
     assert np.mean(grown) > 1.3 * np.mean(plain)
 
 
-@pytest.mark.parametrize("name, growth, message", [("maze", 0.5, "growth must be a finite number >= 1"),
-                                                   ("room", float("nan"), "growth must be a finite number >= 1"),
+@pytest.mark.parametrize("name, growth, message", [("maze", 0.5, "growth must be a finite number in"),
+                                                   ("room", float("nan"), "growth must be a finite number in"),
+                                                   ("room", 2.5, "growth must be a finite number in"),
                                                    ("cafe", 1.6, "'cafe' has a fixed size")])
 def test_bad_growth_is_refused(name, growth, message):
     with pytest.raises(LayoutError, match=message):
