@@ -23,8 +23,9 @@ Choices where the paper is silent (SPEC "unspecified"), kept consistent everywhe
   each at its bin's centre direction, let table corners into the square unseen and put a wall
   beside the robot inside it (see :meth:`NavEnv._sweep_touches_static`). A real lidar has far
   more rays than the 18 bins the policy observes; the observation is unchanged.
-- Emergency stop: the obstacle sweep touches something within 1 s or agent TTC < 1 s: linear
-  velocity 0 this step, r_stop.
+- Emergency stop: the obstacle sweep touches something within 1 s, or agent TTC < 1 s, or the
+  sweep puts a scan point of another agent (taken as standing still) inside the square within
+  1 s: linear velocity 0 this step, r_stop.
   It also fires when the commanded turn alone would swing a corner of the square into a
   segment or another robot (checked exactly); then the turn is held too (v = omega = 0).
   Without this, a robot stopped close to a wall "collides" by turning in place, which the
@@ -74,6 +75,7 @@ SPAWN_JITTER = 0.03  #: uniform jitter (m) of a spawn around its cell centre, pe
 SPAWN_CLEARANCE = ROBOT_HALF * math.sqrt(2) + SPAWN_JITTER * math.sqrt(2) + 0.01
 SCAN_EXACT_SPREAD = 0.3  #: table cells disagreeing by more (m) -> the exact bin instead (see _scan)
 BIN_CENTERS = np.deg2rad(-180.0 + 20.0 * (np.arange(N_BINS) + 0.5))
+_BIN_COS, _BIN_SIN = np.cos(BIN_CENTERS), np.sin(BIN_CENTERS)
 _BIN_START = (20 * np.arange(N_BINS) + 180) % 360  #: first ray of each bin relative to the heading (deg)
 #: scan table corners of a bilinear lookup: x steps (times ny * N_ANGLES) and y offsets
 _CORNER_X = np.array([0, 1, 0, 1]).reshape(4, 1, 1, 1)
@@ -268,7 +270,7 @@ class NavEnv:
         # The commanded arc once: the obstacle sweep uses its first taus (the same times).
         ego = _arc(v_cmd, om_cmd, SOCIAL_TAUS)
         t_social = self._ttc_agents(v_cmd, om_cmd, d, dist2, cos_th, sin_th, ego)
-        stop = t_social < STOP_TTC
+        stop = (t_social < STOP_TTC) | (self._ttc_agent_points(v_cmd, om_cmd, d, dist2, ego) < STOP_TTC)
         clearance = self._static_clearance(old_pos)
         stop |= self._sweep_touches_static(v_cmd, ego, old_pos, old_th, cos_th, sin_th, clearance, stop)
 
@@ -354,6 +356,40 @@ class NavEnv:
         return StepOutput(obs, reward, parts, t_social, stop, collision, truncated, final_obs)
 
     # ------------------------------------------------------------------ pieces
+
+    def _ttc_agent_points(self, v: np.ndarray, om: np.ndarray, d: np.ndarray, dist2: np.ndarray,
+                          ego=None) -> np.ndarray:
+        """First time (s) the commanded sweep puts a point of the other agents' part of the scan
+        inside the square; inf if none. ``d``, ``dist2``: pair offsets of the current poses.
+
+        SPEC §2's scan-point TTC, kept for the agents: it treats them as standing still, which
+        t_social (their extrapolated motion) alone does not, and stops a robot that another one
+        is about to turn or swerve into. Only scan points within reach are swept: in STOP_TTC the
+        centre moves at most |v| STOP_TTC and the square reaches its half-diagonal further.
+        """
+        r = self._scan_agents(slice(None), np.full((self.E, self.N, N_BINS), MAX_RANGE), (d, dist2))
+        reach = np.minimum(np.abs(v) * STOP_TTC + ROBOT_HALF * math.sqrt(2), MAX_RANGE)
+        mask = r < reach[..., None]
+        e, n, b = _nonzero(mask)
+        if len(e) == 0:
+            return np.full((self.E, self.N), np.inf)
+        taus = _OBSTACLE_TAUS  # (K,)
+        K = len(taus)
+        # The arc once per agent (``ego``: :func:`_arc` at SOCIAL_TAUS, whose first K are
+        # these taus), then per candidate scan point.
+        if ego is None:
+            ego = _arc(v, om, SOCIAL_TAUS)
+        a = e * self.N + n
+        x, y, _, c, s = ego.reshape(5, -1, len(SOCIAL_TAUS))[:, :, :K].take(a, axis=1)
+        rb = r[mask][:, None]
+        dx, dy = rb * _BIN_COS[b][:, None] - x, rb * _BIN_SIN[b][:, None] - y
+        inside = (np.abs(dx * c + dy * s) <= ROBOT_HALF) & (np.abs(-dx * s + dy * c) <= ROBOT_HALF)
+        # First inside time (taus increase) per point, then the minimum over the agent's points.
+        first = np.where(inside, taus, np.inf).min(axis=-1)
+        per_bin = np.full(r.shape, np.inf)
+        per_bin[mask] = first
+        return per_bin.min(axis=-1)
+
 
     def _sweep_touches_static(self, v, ego, pos, th, cos_th, sin_th, clearance, stop) -> np.ndarray:
         """The obstacle part of the emergency stop: robots whose commanded square touches a wall

@@ -128,3 +128,17 @@ def test_emergency_stop_for_another_agent_under_one_second(room_world):
     out = env.step(a)
     assert out.t_social[0, 0] == pytest.approx(0.8)
     assert out.stop[0, 0] and env.v[0, 0] == 0.0
+
+
+def test_emergency_stop_treats_another_agent_in_the_scan_as_standing_still(room_world):
+    # Driving at 0.75 m/s at a robot 0.3 m ahead that drives away at the same speed: its
+    # extrapolated motion never meets ours (t_social is the cap), but it could stop or turn at
+    # any moment, and the scan-point sweep, which takes it as standing still, meets it in 0.4 s.
+    env = make_env(room_world, n_agents=2, w=W)
+    v = W[P.MAX_V]
+    place(env, [(3.0, 4.0), (3.8, 4.0)], [0.0, 0.0], v=np.array([v, v]))
+    a = np.stack([action_for(v, 0.0, W), action_for(v, 0.0, W)])[None]
+    out = env.step(a)
+    assert out.t_social[0, 0] == 4.0
+    assert out.stop[0, 0] and env.v[0, 0] == 0.0
+    assert not out.stop[0, 1] and env.v[0, 1] == pytest.approx(v)
