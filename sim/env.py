@@ -194,6 +194,7 @@ class NavEnv:
         self.prev_d = np.zeros((E, N))
         self.t = np.zeros(E, dtype=np.int64)
         self.clean_scan = np.full((E, N, N_BINS), MAX_RANGE)
+        self.agent_scan = np.full((E, N, N_BINS), MAX_RANGE)  #: the other agents' part of clean_scan
         self._e_idx = np.arange(E)[:, None]
 
     # ------------------------------------------------------------------ reset
@@ -270,7 +271,7 @@ class NavEnv:
         # The commanded arc once: the obstacle sweep uses its first taus (the same times).
         ego = _arc(v_cmd, om_cmd, SOCIAL_TAUS)
         t_social = self._ttc_agents(v_cmd, om_cmd, d, dist2, cos_th, sin_th, ego)
-        stop = (t_social < STOP_TTC) | (self._ttc_agent_points(v_cmd, om_cmd, d, dist2, ego) < STOP_TTC)
+        stop = (t_social < STOP_TTC) | (self._ttc_agent_points(v_cmd, om_cmd, ego) < STOP_TTC)
         clearance = self._static_clearance(old_pos)
         stop |= self._sweep_touches_static(v_cmd, ego, old_pos, old_th, cos_th, sin_th, clearance, stop)
 
@@ -357,17 +358,16 @@ class NavEnv:
 
     # ------------------------------------------------------------------ pieces
 
-    def _ttc_agent_points(self, v: np.ndarray, om: np.ndarray, d: np.ndarray, dist2: np.ndarray,
-                          ego=None) -> np.ndarray:
+    def _ttc_agent_points(self, v: np.ndarray, om: np.ndarray, ego=None) -> np.ndarray:
         """First time (s) the commanded sweep puts a point of the other agents' part of the scan
-        inside the square; inf if none. ``d``, ``dist2``: pair offsets of the current poses.
+        (``agent_scan``) inside the square; inf if none.
 
         SPEC §2's scan-point TTC, kept for the agents: it treats them as standing still, which
         t_social (their extrapolated motion) alone does not, and stops a robot that another one
         is about to turn or swerve into. Only scan points within reach are swept: in STOP_TTC the
         centre moves at most |v| STOP_TTC and the square reaches its half-diagonal further.
         """
-        r = self._scan_agents(slice(None), np.full((self.E, self.N, N_BINS), MAX_RANGE), (d, dist2))
+        r = self.agent_scan  # (E, N, B)
         reach = np.minimum(np.abs(v) * STOP_TTC + ROBOT_HALF * math.sqrt(2), MAX_RANGE)
         mask = r < reach[..., None]
         e, n, b = _nonzero(mask)
@@ -685,7 +685,10 @@ class NavEnv:
                 self._boxes = SegmentBoxes.of(w.segments)
             scan[fe, fi, fb] = _wedge_min_range(pos[fe, fi], a0, 2 * math.pi / N_BINS,
                                                 self.layout_id[envs][fe], w.segments, self._boxes)
-        return self._scan_agents(envs, scan, pair)
+        # The agents' part alone is kept too: the emergency stop sweeps it (_ttc_agent_points).
+        agents = self._scan_agents(envs, np.full(scan.shape, MAX_RANGE), pair)
+        self.agent_scan[envs] = agents
+        return np.minimum(scan, agents)
 
     def _scan_agents(self, envs: np.ndarray, scan: np.ndarray, pair=None) -> np.ndarray:
         """Min the scan with rays at the other agents' squares (only pairs within range)."""
