@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Optional
 
@@ -27,8 +26,8 @@ def train(
     from policies.config import TrainConfig
     from policies.train import train as run
     from sim import params as P
-    from sim.errors import ParamsError
-    from sim.layout import MAX_GROWTH
+    from sim.errors import LayoutError, ParamsError
+    from sim.layout import MAX_GROWTH, check_growth
 
     if fixed is not None:
         if fixed not in P.BASELINES:
@@ -39,9 +38,11 @@ def train(
     if n_envs is not None:
         cfg.n_envs = n_envs
     if layout_growth is not None:
-        if not (math.isfinite(layout_growth) and 1.0 <= layout_growth <= MAX_GROWTH):
+        try:
+            check_growth(layout_growth)
+        except LayoutError:
             raise typer.BadParameter(f"must be a number from 1 to {MAX_GROWTH:g}, got {layout_growth}",
-                                     param_hint="--layout-growth")
+                                     param_hint="--layout-growth") from None
         if resume:
             saved = json.loads((out / "config.json").read_text()).get("layout_growth", 1.0) \
                 if (out / "config.json").is_file() else None

@@ -390,7 +390,6 @@ class NavEnv:
         per_bin[mask] = first
         return per_bin.min(axis=-1)
 
-
     def _sweep_touches_static(self, v, ego, pos, th, cos_th, sin_th, clearance, stop) -> np.ndarray:
         """The obstacle part of the emergency stop: robots whose commanded square touches a wall
         or obstacle within STOP_TTC, by the exact pose test at the 0.1 s sweep samples: ``(E, N)``
@@ -418,14 +417,9 @@ class NavEnv:
         ee = np.repeat(e, K)
         lid = self.layout_id[ee]
         pts = np.stack([px.ravel(), py.ravel()], axis=1)
-        f = (pts - w.origin[lid]) / CELL
-        ix, iy = np.floor(f[:, 0]).astype(np.int64), np.floor(f[:, 1]).astype(np.int64)
-        nx, ny = w.nx[lid], w.ny[lid]
-        hit = (ix < 0) | (iy < 0) | (ix >= nx) | (iy >= ny)
-        on = np.flatnonzero(~hit)
-        off = np.hypot(f[on, 0] - ix[on] - 0.5, f[on, 1] - iy[on] - 0.5) * CELL
-        clear = w.clearance[w.cell_offset[lid[on]] + ix[on] * ny[on] + iy[on]] - off
-        test = on[clear < ROBOT_HALF * math.sqrt(2) + 1e-3]
+        clear, on_grid = self._clearance_bound(pts, w.origin[lid], w.nx[lid], w.ny[lid], w.cell_offset[lid])
+        hit = ~on_grid
+        test = np.flatnonzero(on_grid & (clear < ROBOT_HALF * math.sqrt(2) + 1e-3))
         if len(test):
             hit[test] = self._overlaps_static(ee[test], pts[test], (th[e, i][:, None] + dth).ravel()[test])
         out[e, i] = hit.reshape(len(e), K).any(axis=1)
@@ -510,13 +504,18 @@ class NavEnv:
 
     def _static_clearance(self, pos: np.ndarray) -> np.ndarray:
         """Lower bound ``(E, N)`` on the distance from ``pos (E, N, 2)`` to the nearest segment."""
-        w = self.world
-        origin, nx, ny, cell_offset = self._env_layout()
+        return self._clearance_bound(pos, *self._env_layout())[0]
+
+    def _clearance_bound(self, pos, origin, nx, ny, cell_offset) -> tuple[np.ndarray, np.ndarray]:
+        """Lower bound on the distance from ``pos (..., 2)`` to the nearest segment of its layout
+        (whose ``origin``, ``nx``, ``ny``, ``cell_offset`` broadcast against ``pos[..., 0]``),
+        from the nearest grid cell, and whether ``pos`` lies on the grid at all."""
         f = (pos - origin) / CELL
-        ix = _clip(np.floor(f[..., 0]).astype(np.int64), 0, nx - 1)
-        iy = _clip(np.floor(f[..., 1]).astype(np.int64), 0, ny - 1)
+        ix, iy = np.floor(f[..., 0]).astype(np.int64), np.floor(f[..., 1]).astype(np.int64)
+        on_grid = (ix >= 0) & (iy >= 0) & (ix < nx) & (iy < ny)
+        ix, iy = _clip(ix, 0, nx - 1), _clip(iy, 0, ny - 1)
         off = np.hypot(f[..., 0] - ix - 0.5, f[..., 1] - iy - 0.5) * CELL
-        return w.clearance[cell_offset + ix * ny + iy] - off
+        return self.world.clearance[cell_offset + ix * ny + iy] - off, on_grid
 
     def _turn_blocked(self, new_th: np.ndarray, clearance: np.ndarray | None = None,
                       d: np.ndarray | None = None, dist2: np.ndarray | None = None) -> np.ndarray:

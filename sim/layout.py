@@ -225,7 +225,7 @@ def maze(seed: int, growth: float = 1.0) -> Layout:
     of the grid to ``round(6 * growth) x round(5 * growth)`` cells, so every seed draws anew; 1
     keeps every seed's maze as it was.
     """
-    _check_growth(growth)
+    check_growth(growth)
     rng = np.random.default_rng(seed)
     nx = int(rng.integers(3, round(6 * growth) + 1))
     ny = int(rng.integers(3, round(5 * growth) + 1))
@@ -291,7 +291,7 @@ def room(seed: int, growth: float = 1.0) -> Layout:
     draws anew) and furnishes a larger room in proportion to its area (1 keeps every seed's room
     as it was).
     """
-    _check_growth(growth)
+    check_growth(growth)
     rng = np.random.default_rng(10_000 + seed)
     W, H = float(rng.uniform(8, 15 * growth)), float(rng.uniform(7, 11 * growth))
     door_x = float(rng.uniform(1.0, W - 2.5))
@@ -329,7 +329,8 @@ def room(seed: int, growth: float = 1.0) -> Layout:
 MAX_GROWTH = 2.0
 
 
-def _check_growth(growth: float) -> None:
+def check_growth(growth: float) -> None:
+    """Raise :class:`LayoutError` unless ``growth`` is a finite number in [1, MAX_GROWTH]."""
     if not (np.isfinite(growth) and 1.0 <= growth <= MAX_GROWTH):
         raise LayoutError(f"layout growth must be a finite number in [1, {MAX_GROWTH:g}], got {growth!r}")
 
