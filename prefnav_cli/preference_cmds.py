@@ -56,8 +56,12 @@ def _sha256(path: Path) -> str:
 
 
 def pick_controller(kind: Optional[str], policy: Optional[Path]):
-    """``(controller, identity, message)``; policy when asked or when the checkpoint exists."""
+    """``(controller, identity, message)``; policy when asked or when the checkpoint exists.
+
+    The identity names the simulator too (``sim.version.source_digest``), so that a folder of
+    results is never resumed on another simulator."""
     from policies import DEFAULT_CHECKPOINT
+    from sim.version import source_digest
 
     path = Path(policy) if policy is not None else DEFAULT_CHECKPOINT
     if kind is None:
@@ -69,14 +73,16 @@ def pick_controller(kind: Optional[str], policy: Optional[Path]):
     if kind == "scripted":
         from sim.scripted import ScriptedController
 
-        return ScriptedController(), {"kind": "scripted"}, f"controller: scripted ({reason})"
+        return (ScriptedController(), {"kind": "scripted", "simulator": source_digest()},
+                f"controller: scripted ({reason})")
     from policies import PolicyLoadError, load_policy
 
     try:
         pol = load_policy(path)
     except PolicyLoadError as exc:
         raise typer.BadParameter(str(exc), param_hint="'--controller' / '--policy'") from None
-    ident = {"kind": "policy", "checkpoint": path.name, "sha256": _sha256(path), "name": pol.name}
+    ident = {"kind": "policy", "checkpoint": path.name, "sha256": _sha256(path), "name": pol.name,
+             "simulator": source_digest()}
     return pol, ident, f"controller: policy {path} ({reason})"
 
 

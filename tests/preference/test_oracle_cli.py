@@ -65,3 +65,20 @@ def test_tiny_cli_run_writes_results_table_and_figure_and_resumes(tmp_path):
     assert again.exit_code == 0 and "0 of 2 cells to run" in again.output
     other = runner.invoke(app, args[:-2] + ["--steps", "16", "--out", str(out)])
     assert other.exit_code == 2 and "'--out'" in _flat(other.output)
+
+
+def test_a_folder_from_another_simulator_is_not_resumed(tmp_path):
+    out = tmp_path / "run"
+    args = ["oracle", "--metric", "waypointDist", "--env", "structured", "--trials", "1",
+            "--iterations", "1", "--n-query", "2", "--n-update", "10", "--n-sample", "10",
+            "--n-forward", "2", "--agents", "2", "--steps", "15", "--eval-seeds", "1",
+            "--methods", "random", "--controller", "scripted", "--out", str(out)]
+    assert runner.invoke(app, args).exit_code == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["controller"]["simulator"]  # the folder names its simulator
+    run["controller"]["simulator"] = "0" * 16
+    (out / "run.json").write_text(json.dumps(run))
+    cells = sorted((out / "cells").iterdir())
+    again = runner.invoke(app, args)
+    assert again.exit_code == 2 and "'--out'" in _flat(again.output)
+    assert sorted((out / "cells").iterdir()) == cells  # nothing was run into it
