@@ -283,7 +283,7 @@ def run_experiment(out_dir, *, metrics=METRICS, envs=ENVIRONMENTS, trials: int =
 
     Args:
         controller: the policy (or scripted controller) every trajectory is rendered with.
-        controller_id: JSON-ready identity of it (kind, checkpoint hash) kept in ``run.json``.
+        controller_id: JSON-ready identity of it (kind, checkpoint hash, simulator digest) kept in ``run.json``.
         progress: called as ``progress(n_iterations_done, description)``.
         worlds: optional ``{env: World}`` (tests pass prebuilt ones); built on demand otherwise.
     Returns:
