@@ -1,7 +1,7 @@
 """SPEC §6 evaluation: Table III scores and how behaviour follows w.
 
-Everything runs with 5 agents for 500 steps, deterministic actions, and one env seed per
-layout, so every controller and every w starts from the same positions with the same
+Everything runs with 5 agents for 500 steps, deterministic actions, and one env seed (the
+same for every layout), so every controller and every w starts from the same positions with the same
 waypoints and the same sensor noise (``shared_episodes``).
 """
 from __future__ import annotations
@@ -36,6 +36,10 @@ SWEEP_COLUMNS = ["mean_speed", "stops_per_agent", "waypoints_per_agent", "collis
 #: terms answers other agents or is a prior on w. w_stop and the social pair at Table II's
 #: min and max, the motion numbers at mid.
 ALONE_COLUMNS = ["mean_speed", "waypoints_per_agent", "stops_per_agent", "score"]
+#: The policy issue's acceptance targets (``criteria`` checks them; the report lists each).
+MIN_WINS = 7  #: of the 9 Table III cells, in each environment
+MAX_COLLISIONS = 0.1  #: per agent per 500 steps, at every baseline w in every environment
+SPEARMAN_TARGETS = {"maxV_vs_speed": 0.9, "maxW_vs_abs_angular": 0.7, "socialLimit_vs_t_social": 0.5}
 ADAPT_COLUMNS = ["mean_speed", "mean_abs_angular", "waypoints_per_agent", "stops_per_agent",
                  "collisions_per_agent", "mean_t_social", "min_t_social"]
 
@@ -50,6 +54,15 @@ class Evaluation:
     #: env -> fixed-w policy's w name -> {"fixed", "adaptable", "scripted": score, "fixed_collisions_per_agent"}
     fixed_w: dict = field(default_factory=dict)
     alone: list[dict] = field(default_factory=list)  # one row per controller x alone_params() row (mean over environments)
+    steps: int = STEPS  #: steps per rollout (fewer only in tests)
+
+    @classmethod
+    def from_json(cls, path: Path) -> "Evaluation":
+        """The evaluation that :func:`write_report` stored in ``evaluation.json``."""
+        doc = json.loads(Path(path).read_text())
+        return cls(table3=doc["table3"], collisions=doc["collisions"], adaptation=doc["adaptation"],
+                   correlations=doc["correlations"], sweep=doc["speed_sweep"], fixed_w=doc.get("fixed_w", {}),
+                   alone=doc.get("alone", []), steps=doc.get("steps", STEPS))
 
 
 def sweep_params() -> tuple[list[str], np.ndarray]:
@@ -153,12 +166,33 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
     corr["maxV_vs_speed_fixed_reward"] = along
     alone = [{"controller": ctl, **lab, **{c: float(np.mean([e[ctl][k][c] for e in alone_env])) for c in ALONE_COLUMNS}}
              for ctl in ("policy", "scripted") for k, lab in enumerate(alone_labels)]
-    return Evaluation(table3, collisions, rows, corr, sweep, fixed_w, alone)
+    return Evaluation(table3, collisions, rows, corr, sweep, fixed_w, alone, steps)
 
 
 def wins(ev: Evaluation) -> dict[str, int]:
     """Cells per environment where the policy's score beats the scripted controller's."""
     return {env: sum(t["policy"][n] > t["scripted"][n] for n in P.BASELINES) for env, t in ev.table3.items()}
+
+
+def max_collisions(ev: Evaluation) -> tuple[float, str, str]:
+    """``(collisions per agent, environment, baseline)`` of the policy's worst baseline cell."""
+    return max((c, env, n) for env, by_w in ev.collisions.items() for n, c in by_w.items())
+
+
+def criteria(ev: Evaluation) -> list[dict]:
+    """The acceptance targets, each ``{"name", "value", "target", "met"}``, in the issue's order:
+    Table III wins per environment, the collision limit, the three Spearman correlations."""
+    rows = [{"name": f"Table III wins, {env}", "value": n, "target": f">= {MIN_WINS}/9", "met": n >= MIN_WINS}
+            for env, n in wins(ev).items()]
+    worst, env, name = max_collisions(ev)
+    where = f" (at {name}, {env})" if worst > 0 else ""
+    rows.append({"name": f"max collisions per agent{where}", "value": worst,
+                 "target": f"<= {MAX_COLLISIONS}", "met": worst <= MAX_COLLISIONS})
+    for key, target in SPEARMAN_TARGETS.items():
+        value = ev.correlations[key]
+        rows.append({"name": f"Spearman {key}", "value": value, "target": f">= {target}",
+                     "met": bool(np.isfinite(value) and value >= target)})
+    return rows
 
 
 def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> None:
@@ -172,18 +206,25 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
             for ctl in ("policy", "scripted"):
                 wr.writerow([env, ctl, *[f"{t[ctl][n]:.2f}" for n in names]])
     _write_rows(out / "adaptation.csv", ev.adaptation)
-    max_coll = max(max(c.values()) for c in ev.collisions.values())
+    max_coll, coll_env, coll_w = max_collisions(ev)
+    crit = criteria(ev)
     lines = [f"# Evaluation of the {title}", "",
-             f"{N_AGENTS} agents, {STEPS} steps, deterministic actions, env seed {EVAL_SEED} "
+             f"{N_AGENTS} agents, {ev.steps} steps, deterministic actions, env seed {EVAL_SEED} "
              "(same starts, waypoints and noise for every controller and w).", "",
-             "## Table III: score (sum of all agents' rewards), policy / scripted controller", "",
+             f"## Acceptance targets: {sum(c['met'] for c in crit)} of {len(crit)} met", "",
+             "| target | value | needed | met |", "|---|---|---|---|"]
+    lines += [f"| {c['name']} | {c['value']:.3f} | {c['target']} | {'yes' if c['met'] else 'no'} |"
+              if isinstance(c["value"], float) else
+              f"| {c['name']} | {c['value']} | {c['target']} | {'yes' if c['met'] else 'no'} |" for c in crit]
+    lines += ["", "## Table III: score (sum of all agents' rewards), policy / scripted controller", "",
              "| environment | " + " | ".join(names) + " | policy wins |",
              "|---" * (len(names) + 2) + "|"]
     for env, t in ev.table3.items():
         cells = [f"{'**' if t['policy'][n] > t['scripted'][n] else ''}{t['policy'][n]:.1f}"
                  f"{'**' if t['policy'][n] > t['scripted'][n] else ''} / {t['scripted'][n]:.1f}" for n in names]
         lines.append(f"| {env} | " + " | ".join(cells) + f" | {w[env]}/9 |")
-    lines += ["", f"Largest collisions per agent per {STEPS} steps at a baseline w (policy): {max_coll:.2f}", "",
+    lines += ["", f"Largest collisions per agent per {ev.steps} steps at a baseline w (policy): {max_coll:.2f} "
+              f"({coll_w}, {coll_env}; the adaptation table below averages the environments)", "",
               "## Adaptation: measured behaviour against w (mean over the four environments)", "",
               "| w | " + " | ".join(["maxV", "maxW", "socialLimit", "social"] + ADAPT_COLUMNS) + " |",
               "|---" * (5 + len(ADAPT_COLUMNS)) + "|"]
@@ -192,10 +233,11 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
                      + " | ".join(f"{r[c]:.2f}" for c in ADAPT_COLUMNS) + " |")
     c = ev.correlations
     lines += ["", "## Spearman correlations over the 20 random w", "",
-              f"- w_maxV vs mean speed: {c['maxV_vs_speed']:.3f} (target >= 0.9)",
-              f"- w_maxW vs mean |omega|: {c['maxW_vs_abs_angular']:.3f} (target >= 0.7)",
+              f"- w_maxV vs mean speed: {c['maxV_vs_speed']:.3f} (target >= {SPEARMAN_TARGETS['maxV_vs_speed']})",
+              f"- w_maxW vs mean |omega|: {c['maxW_vs_abs_angular']:.3f} "
+              f"(target >= {SPEARMAN_TARGETS['maxW_vs_abs_angular']})",
               f"- w_socialLimit vs mean t_social, {c['n_social_w']} w with w_social < -0.5: "
-              f"{c['socialLimit_vs_t_social']:.3f} (target >= 0.5)", "",
+              f"{c['socialLimit_vs_t_social']:.3f} (target >= {SPEARMAN_TARGETS['socialLimit_vs_t_social']})", "",
               "## Speed sweep: w_maxV on a grid with the penalties held fixed", "",
               "The reward part of Table II (w_stop, w_socialLimit, w_social) is fixed per line, the other "
               f"motion numbers are Table II's mid; mean over the {len(ev.table3)} environments. Mean speed, "
@@ -213,7 +255,7 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
     lines += ["", "Spearman(w_maxV, policy's mean speed) along each line: "
               + ", ".join(f"reward {p} " + ("— (constant speed)" if fixed[p] is None else f"{fixed[p]:.3f}")
                           for p in SWEEP_REWARD_PARTS), ""]
-    doc = {"table3": ev.table3, "wins": w, "collisions": ev.collisions, "correlations": c,
+    doc = {"title": title, "steps": ev.steps, "criteria": crit, "table3": ev.table3, "wins": w, "collisions": ev.collisions, "correlations": c,
            "adaptation": ev.adaptation, "speed_sweep": ev.sweep, "alone": ev.alone}
     lines += _alone_section(ev)
     _write_rows(out / "alone.csv", ev.alone)
@@ -245,7 +287,7 @@ def _write_rows(path: Path, rows: list[dict]) -> None:
 
 def _alone_section(ev: Evaluation) -> list[str]:
     lines = ["## Alone: one agent, so the social terms never cost anything", "",
-             f"One agent for {STEPS} steps in each environment (env seed {EVAL_SEED}), motion numbers at "
+             f"One agent for {ev.steps} steps in each environment (env seed {EVAL_SEED}), motion numbers at "
              "Table II's mid; w_stop and the social pair (w_socialLimit, w_social) at Table II's min and max. "
              "Nobody is near, so r_social is 0 whatever w says: a controller that slows down when the social "
              "terms are on is acting on w, not on what it sees. Mean over the environments, policy / scripted:", "",

@@ -18,6 +18,7 @@ from sim import params as P
 from sim.bank import World
 from sim.layout import make_layout
 from sim.rollout import rollout
+from sim.version import source_digest
 from sim.trajectory import summary
 
 VALIDATION_LAYOUTS = (("maze", 90_001), ("room", 90_002), ("maze", 90_003), ("room", 90_004))
@@ -106,8 +107,8 @@ def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None =
 
     ``cache``: a JSON-lines file of earlier scores keyed by the checkpoint's SHA-256, so a run's
     snapshots can be scored while it trains and only new ones are scored later; a row measured
-    at other w than ``validation_params`` now gives is scored again. A score is only valid for
-    the simulator it was measured with: delete the file when ``sim/`` changes.
+    at other w than ``validation_params`` now gives, or on another simulator (``simulator``,
+    :func:`sim.version.source_digest`; rows without it predate the key), is scored again.
 
     Raises ``SelectionError`` for checkpoints trained for different w (their scores are at
     different w), before scoring any.
@@ -129,11 +130,13 @@ def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None =
         with cache.open("a") as f:  # after a torn last line, new rows start on a line of their own
             f.write("\n")
     digests = [_sha256(p) for p in paths]
-    known = {d: r for d, r in known.items() if r.get("scored_at", AT_BASELINES) == at}
+    simulator = source_digest()
+    known = {d: r for d, r in known.items()
+             if r.get("scored_at", AT_BASELINES) == at and r.get("simulator") == simulator}
     todo = {d: p for p, d in zip(paths, digests) if d not in known}  # a file given twice is scored once
     with ProcessPoolExecutor(jobs) if jobs > 1 and len(todo) > 1 else nullcontext() as pool:
         for digest, row in zip(todo, (pool.map if pool else map)(_score, todo.values())):
-            row["sha256"] = digest
+            row["sha256"], row["simulator"] = digest, simulator
             known[digest] = row
             if cache is not None:
                 with cache.open("a") as f:

@@ -63,13 +63,29 @@ def evaluate(
     policy: Optional[Path] = typer.Option(None, "--policy", help="Policy checkpoint (default: the shipped policies/checkpoints/adaptable.pt)."),
     fixed: Optional[list[Path]] = typer.Option(None, "--fixed", help="A fixed-w policy checkpoint (prefnav train --fixed), "
                                                "compared with the adaptable one at its w; repeatable."),
+    report_only: bool = typer.Option(False, "--report-only", help="Only rebuild the report in OUT from OUT/evaluation.json "
+                                     "(no rollouts)."),
 ):
     """Table III scores against the scripted controller and the adaptation table (SPEC §6)."""
     from tqdm import tqdm
 
-    from policies.evaluate import evaluate as run, wins, write_report
+    from policies.evaluate import Evaluation, criteria, evaluate as run, write_report
     from policies.policy import PolicyLoadError, fixed_w_name, load_policy
     from sim import params as P
+
+    if report_only:
+        if policy is not None or fixed:
+            raise typer.BadParameter("--report-only rebuilds OUT from its evaluation.json; it takes no --policy "
+                                     "or --fixed", param_hint="--report-only")
+        stored = out / "evaluation.json"
+        try:
+            ev = Evaluation.from_json(stored)
+            title = json.loads(stored.read_text()).get("title", "adaptable policy")
+        except (OSError, ValueError, KeyError) as exc:
+            raise typer.BadParameter(f"no readable evaluation in {stored} ({exc!r})", param_hint="--out") from None
+        write_report(ev, out, title=title)
+        _echo_criteria(criteria(ev), out)
+        return
 
     try:
         pol = load_policy(policy)
@@ -99,7 +115,13 @@ def evaluate(
     bar.close()
     write_report(ev, out, title=f"{pol.name} policy ({Path(policy).name if policy else 'policies/checkpoints/adaptable.pt'})")
     typer.echo((out / "evaluation.md").read_text())
-    typer.echo("policy beats scripted in " + ", ".join(f"{env} {n}/9" for env, n in wins(ev).items()) + " cells")
+    _echo_criteria(criteria(ev), out)
+
+
+def _echo_criteria(rows: list[dict], out: Path) -> None:
+    missed = [r["name"] for r in rows if not r["met"]]
+    typer.echo(f"acceptance targets met: {len(rows) - len(missed)} of {len(rows)}"
+               + (f"; missed: {'; '.join(missed)}" if missed else "") + f" (details in {out / 'evaluation.md'})")
 
 
 @app.command("select")

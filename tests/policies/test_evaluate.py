@@ -157,3 +157,51 @@ def test_alone_the_social_terms_cost_nothing(short_evaluation):
     for stop in (-0.1, -1.0):
         assert scr[(stop, "max")]["score"] == scr[(stop, "off")]["score"]
         assert scr[(stop, "max")]["mean_speed"] > 0
+
+
+def _with(ev, **changes):
+    import copy
+
+    ev = copy.deepcopy(ev)
+    for k, v in changes.items():
+        setattr(ev, k, v)
+    return ev
+
+
+def test_criteria_count_the_issue_targets_by_hand(short_evaluation):
+    from policies.evaluate import criteria
+
+    names = list(P.BASELINES)
+    scripted = {n: 0.0 for n in names}
+    beats = lambda k: {n: (1.0 if i < k else -1.0) for i, n in enumerate(names)}  # noqa: E731
+    table3 = {"structured": {"policy": beats(7), "scripted": scripted},
+              "cafe": {"policy": beats(6), "scripted": scripted}}
+    table3["cafe"]["policy"][names[6]] = 0.0  # a tie is no win: still 6
+    collisions = {"structured": {n: 0.0 for n in names}, "cafe": {**{n: 0.0 for n in names}, "max_mid": 0.1}}
+    corr = {**short_evaluation.correlations, "maxV_vs_speed": 0.9, "maxW_vs_abs_angular": 0.69,
+            "socialLimit_vs_t_social": float("nan")}
+    rows = criteria(_with(short_evaluation, table3=table3, collisions=collisions, correlations=corr))
+    assert [r["met"] for r in rows] == [True, False, True, True, False, False]
+    assert rows[2]["name"] == "max collisions per agent (at max_mid, cafe)" and rows[2]["value"] == 0.1
+    collisions["structured"]["min_min"] = 0.2  # one cell over the limit fails it
+    rows = criteria(_with(short_evaluation, table3=table3, collisions=collisions, correlations=corr))
+    assert rows[2]["met"] is False and "min_min, structured" in rows[2]["name"]
+
+
+def test_report_only_rebuilds_the_same_report_from_its_json(short_evaluation, tmp_path):
+    from typer.testing import CliRunner
+
+    from prefnav_cli.main import app
+
+    write_report(short_evaluation, tmp_path, title="scripted")
+    md = (tmp_path / "evaluation.md").read_text()
+    # the same controller on both sides wins nothing; it never collides in 40 steps and follows w_maxV
+    assert "## Acceptance targets: 2 of 5 met" in md and "| max collisions per agent | 0.000 | <= 0.1 | yes |" in md
+    assert "per agent per 40 steps" in md  # the budget the rollouts had, not the default
+    (tmp_path / "evaluation.md").unlink()
+    res = CliRunner().invoke(app, ["evaluate", "--out", str(tmp_path), "--report-only"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "evaluation.md").read_text() == md
+    assert "acceptance targets met: 2 of 5; missed: Table III wins, structured;" in res.output
+    res = CliRunner().invoke(app, ["evaluate", "--out", str(tmp_path / "none"), "--report-only"])
+    assert res.exit_code == 2 and "no readable evaluation" in res.output and not (tmp_path / "none").exists()

@@ -15,6 +15,7 @@ from policies.policy import Policy, load_policy
 from policies.select import VALIDATION_LAYOUTS, SelectionError, _sha256, select, validation_params, validation_score
 from prefnav_cli.main import app
 from sim import params as P
+from sim.version import source_digest
 
 NET = NetConfig(obs_hidden=8, w_hidden=8, action_hidden=8, merge_hidden=8, gru_hidden=8, head_hidden=8)
 
@@ -126,8 +127,24 @@ def test_a_cached_score_at_the_baselines_is_not_taken_for_a_fixed_w_checkpoint(t
     fixed = _fixed_checkpoint(tmp_path / "fixed.pt")
     cache = tmp_path / "scores.jsonl"
     # a row as written before fixed-w checkpoints were scored at their own w: no scored_at
-    cache.write_text(json.dumps({"sha256": _sha256(fixed), "score": 1e6, "collisions_per_agent": 0.0}) + "\n")
+    cache.write_text(json.dumps({"sha256": _sha256(fixed), "score": 1e6, "collisions_per_agent": 0.0,
+                                 "simulator": source_digest()}) + "\n")
     _, rows = select([fixed], cache=cache)
     assert rows[0]["score"] != 1e6 and rows[0]["scored_at"] == "mid_mid"
     _, again = select([fixed], cache=cache)  # the new row is reused
     assert again[0]["score"] == rows[0]["score"] and len(cache.read_text().splitlines()) == 2
+
+
+def test_a_cached_score_from_another_simulator_is_scored_again(tmp_path):
+    first = _checkpoint(tmp_path / "p1.pt", 1)
+    cache = tmp_path / "scores.jsonl"
+    select([first], cache=cache)
+    row = json.loads(cache.read_text())
+    assert row["simulator"] == source_digest()
+    row["score"] = 1e6
+    cache.write_text(json.dumps(row) + "\n")
+    assert select([first], cache=cache)[1][0]["score"] == 1e6  # same simulator: reused
+    row["simulator"] = "0" * 16
+    cache.write_text(json.dumps(row) + "\n")
+    _, rows = select([first], cache=cache)
+    assert rows[0]["score"] != 1e6 and rows[0]["simulator"] == source_digest()
