@@ -225,6 +225,17 @@ def plan(metrics, envs, trials: int, methods) -> list[tuple[str, int, str, str]]
             for metric in metrics for method in methods]
 
 
+def other_simulator(theirs, mine: dict) -> str:
+    """``"made on another simulator (...); "`` when the stored controller identity names another
+    simulator than ``mine`` (or none: it predates the key), else ``""``: the reason a rerun
+    after editing ``sim/`` is refused, said first."""
+    theirs = theirs if isinstance(theirs, dict) else {}
+    if theirs.get("simulator") == mine.get("simulator"):
+        return ""
+    return (f"made on another simulator (sim/ digest {theirs.get('simulator') or 'not recorded: before 2026-12-16'}, "
+            f"this one {mine.get('simulator')}); ")
+
+
 def check_run(out_dir, config: ExperimentConfig, controller_id: dict) -> None:
     """Write ``out_dir/run.json``, or check that the one there is of this config and controller.
 
@@ -240,8 +251,9 @@ def check_run(out_dir, config: ExperimentConfig, controller_id: dict) -> None:
         theirs = json.loads(run_file.read_text())
         if theirs.get("config") != mine["config"] or theirs.get("controller") != mine["controller"]:
             raise ExperimentMismatch(
-                f"{out} holds results of another run (config {theirs.get('config')}, controller "
-                f"{theirs.get('controller')}); use another output directory or delete it")
+                f"{out} holds results of another run ({other_simulator(theirs.get('controller'), controller_id)}"
+                f"config {theirs.get('config')}, controller {theirs.get('controller')}); use another output "
+                "directory or delete it")
     else:
         write_json(run_file, mine)
 

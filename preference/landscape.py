@@ -33,7 +33,7 @@ from scipy.stats import spearmanr
 
 from sim import params as navparams
 
-from .experiment import ENVIRONMENTS, ExperimentMismatch, eval_seeds, write_json, write_text
+from .experiment import ENVIRONMENTS, ExperimentMismatch, eval_seeds, other_simulator, write_json, write_text
 from .oracle import METRICS, ORACLE_AGENTS, ORACLE_STEPS, PairRenderer
 from .report import LABELS
 from .search import METHODS
@@ -121,7 +121,8 @@ def check_run(out_dir, config: LandscapeConfig, controller_id: dict) -> None:
         theirs = json.loads(path.read_text())
         if {k: theirs.get(k) for k in mine} != mine:
             raise ExperimentMismatch(f"{out} holds a landscape of another configuration or controller "
-                                     f"({theirs.get('config')}, {theirs.get('controller')}); "
+                                     f"({other_simulator(theirs.get('controller'), controller_id)}"
+                                     f"{theirs.get('config')}, {theirs.get('controller')}); "
                                      f"use another directory or delete it")
     else:
         write_json(path, mine)

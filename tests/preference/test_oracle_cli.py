@@ -81,4 +81,5 @@ def test_a_folder_from_another_simulator_is_not_resumed(tmp_path):
     cells = sorted((out / "cells").iterdir())
     again = runner.invoke(app, args)
     assert again.exit_code == 2 and "'--out'" in _flat(again.output)
+    assert "made on another simulator (sim/ digest 0000000000000000" in _flat(again.output)
     assert sorted((out / "cells").iterdir()) == cells  # nothing was run into it
