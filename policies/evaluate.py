@@ -21,6 +21,7 @@ from sim.layout import EVALUATION_LAYOUTS
 from sim.rollout import rollout
 from sim.scripted import ScriptedController
 from sim.trajectory import summary
+from sim.version import source_digest
 
 N_AGENTS, STEPS = 5, 500
 EVAL_SEED = 2020  #: env seed of every evaluation rollout
@@ -55,14 +56,28 @@ class Evaluation:
     fixed_w: dict = field(default_factory=dict)
     alone: list[dict] = field(default_factory=list)  # one row per controller x alone_params() row (mean over environments)
     steps: int = STEPS  #: steps per rollout (fewer only in tests)
+    #: ``sim.version.source_digest()`` of the simulator the rollouts ran on (None: not recorded)
+    simulator: str | None = None
 
     @classmethod
     def from_json(cls, path: Path) -> "Evaluation":
-        """The evaluation that :func:`write_report` stored in ``evaluation.json``."""
+        """The evaluation that :func:`write_report` stored in ``evaluation.json``.
+
+        Raises:
+            ValueError: the file lacks a part the report needs (say, one from before the speed
+                sweep or the alone rollouts), named in the message.
+        """
         doc = json.loads(Path(path).read_text())
+        missing = [k for k in ("table3", "collisions", "adaptation", "correlations", "speed_sweep", "alone")
+                   if not doc.get(k)]
+        missing += [f"correlations.{k}" for k in (*SPEARMAN_TARGETS, "maxV_vs_speed_fixed_reward", "n_social_w")
+                    if k not in (doc.get("correlations") or {})]
+        if missing:
+            raise ValueError(f"{path} has no {', '.join(missing)}: it was written by an older prefnav evaluate; "
+                             "run the evaluation again")
         return cls(table3=doc["table3"], collisions=doc["collisions"], adaptation=doc["adaptation"],
                    correlations=doc["correlations"], sweep=doc["speed_sweep"], fixed_w=doc.get("fixed_w", {}),
-                   alone=doc.get("alone", []), steps=doc.get("steps", STEPS))
+                   alone=doc["alone"], steps=doc.get("steps", STEPS), simulator=doc.get("simulator"))
 
 
 def sweep_params() -> tuple[list[str], np.ndarray]:
@@ -166,7 +181,7 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
     corr["maxV_vs_speed_fixed_reward"] = along
     alone = [{"controller": ctl, **lab, **{c: float(np.mean([e[ctl][k][c] for e in alone_env])) for c in ALONE_COLUMNS}}
              for ctl in ("policy", "scripted") for k, lab in enumerate(alone_labels)]
-    return Evaluation(table3, collisions, rows, corr, sweep, fixed_w, alone, steps)
+    return Evaluation(table3, collisions, rows, corr, sweep, fixed_w, alone, steps, source_digest())
 
 
 def wins(ev: Evaluation) -> dict[str, int]:
@@ -174,25 +189,39 @@ def wins(ev: Evaluation) -> dict[str, int]:
     return {env: sum(t["policy"][n] > t["scripted"][n] for n in P.BASELINES) for env, t in ev.table3.items()}
 
 
-def max_collisions(ev: Evaluation) -> tuple[float, str, str]:
-    """``(collisions per agent, environment, baseline)`` of the policy's worst baseline cell."""
-    return max((c, env, n) for env, by_w in ev.collisions.items() for n, c in by_w.items())
+def max_collisions(ev: Evaluation) -> tuple[float, str]:
+    """``(collisions per agent, "baseline, environment")`` of the policy's worst baseline cell
+    (where: "" when no cell has any)."""
+    worst, env, name = max((c, env, n) for env, by_w in ev.collisions.items() for n, c in by_w.items())
+    return worst, (f"{name}, {env}" if worst > 0 else "")
 
 
 def criteria(ev: Evaluation) -> list[dict]:
-    """The acceptance targets, each ``{"name", "value", "target", "met"}``, in the issue's order:
-    Table III wins per environment, the collision limit, the three Spearman correlations."""
-    rows = [{"name": f"Table III wins, {env}", "value": n, "target": f">= {MIN_WINS}/9", "met": n >= MIN_WINS}
-            for env, n in wins(ev).items()]
-    worst, env, name = max_collisions(ev)
-    where = f" (at {name}, {env})" if worst > 0 else ""
-    rows.append({"name": f"max collisions per agent{where}", "value": worst,
-                 "target": f"<= {MAX_COLLISIONS}", "met": worst <= MAX_COLLISIONS})
+    """The acceptance targets, each ``{"name", "value", "target", "met", "where"}``, in the issue's
+    order: Table III wins in each evaluation layout (one not evaluated is not met), the
+    collision limit (per agent per ``ev.steps`` steps: the issue's 500 unless a test shortened
+    it), the three Spearman correlations."""
+    won = wins(ev)
+    rows = [{"name": f"Table III wins, {env}", "value": won.get(env), "target": f">= {MIN_WINS}/9",
+             "met": won.get(env, -1) >= MIN_WINS, "where": "" if env in won else "not evaluated"}
+            for env in EVALUATION_LAYOUTS]
+    worst, where = max_collisions(ev)
+    rows.append({"name": "max collisions per agent", "value": worst, "target": f"<= {MAX_COLLISIONS}",
+                 "met": worst <= MAX_COLLISIONS, "where": where})
     for key, target in SPEARMAN_TARGETS.items():
         value = ev.correlations[key]
         rows.append({"name": f"Spearman {key}", "value": value, "target": f">= {target}",
-                     "met": bool(np.isfinite(value) and value >= target)})
+                     "met": bool(np.isfinite(value) and value >= target), "where": ""})
     return rows
+
+
+def criterion_label(criterion: dict) -> str:
+    """A criterion's name with where it was measured, for reports and the CLI."""
+    return criterion["name"] + (f" ({criterion['where']})" if criterion["where"] else "")
+
+
+def _cell(value) -> str:
+    return "—" if value is None else f"{value:.3f}" if isinstance(value, float) else str(value)
 
 
 def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> None:
@@ -206,16 +235,15 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
             for ctl in ("policy", "scripted"):
                 wr.writerow([env, ctl, *[f"{t[ctl][n]:.2f}" for n in names]])
     _write_rows(out / "adaptation.csv", ev.adaptation)
-    max_coll, coll_env, coll_w = max_collisions(ev)
+    max_coll, coll_where = max_collisions(ev)
     crit = criteria(ev)
     lines = [f"# Evaluation of the {title}", "",
              f"{N_AGENTS} agents, {ev.steps} steps, deterministic actions, env seed {EVAL_SEED} "
-             "(same starts, waypoints and noise for every controller and w).", "",
+             "(same starts, waypoints and noise for every controller and w); simulator "
+             + (f"`{ev.simulator}` (digest of sim/*.py)." if ev.simulator else "digest not recorded."), "",
              f"## Acceptance targets: {sum(c['met'] for c in crit)} of {len(crit)} met", "",
              "| target | value | needed | met |", "|---|---|---|---|"]
-    lines += [f"| {c['name']} | {c['value']:.3f} | {c['target']} | {'yes' if c['met'] else 'no'} |"
-              if isinstance(c["value"], float) else
-              f"| {c['name']} | {c['value']} | {c['target']} | {'yes' if c['met'] else 'no'} |" for c in crit]
+    lines += [f"| {criterion_label(c)} | {_cell(c['value'])} | {c['target']} | {'yes' if c['met'] else 'no'} |" for c in crit]
     lines += ["", "## Table III: score (sum of all agents' rewards), policy / scripted controller", "",
              "| environment | " + " | ".join(names) + " | policy wins |",
              "|---" * (len(names) + 2) + "|"]
@@ -223,8 +251,8 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
         cells = [f"{'**' if t['policy'][n] > t['scripted'][n] else ''}{t['policy'][n]:.1f}"
                  f"{'**' if t['policy'][n] > t['scripted'][n] else ''} / {t['scripted'][n]:.1f}" for n in names]
         lines.append(f"| {env} | " + " | ".join(cells) + f" | {w[env]}/9 |")
-    lines += ["", f"Largest collisions per agent per {ev.steps} steps at a baseline w (policy): {max_coll:.2f} "
-              f"({coll_w}, {coll_env}; the adaptation table below averages the environments)", "",
+    lines += ["", f"Largest collisions per agent per {ev.steps} steps at a baseline w (policy): {max_coll:.2f}"
+              + (f" ({coll_where}; the adaptation table below averages the environments)" if coll_where else ""), "",
               "## Adaptation: measured behaviour against w (mean over the four environments)", "",
               "| w | " + " | ".join(["maxV", "maxW", "socialLimit", "social"] + ADAPT_COLUMNS) + " |",
               "|---" * (5 + len(ADAPT_COLUMNS)) + "|"]
@@ -255,7 +283,7 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
     lines += ["", "Spearman(w_maxV, policy's mean speed) along each line: "
               + ", ".join(f"reward {p} " + ("— (constant speed)" if fixed[p] is None else f"{fixed[p]:.3f}")
                           for p in SWEEP_REWARD_PARTS), ""]
-    doc = {"title": title, "steps": ev.steps, "criteria": crit, "table3": ev.table3, "wins": w, "collisions": ev.collisions, "correlations": c,
+    doc = {"title": title, "steps": ev.steps, "simulator": ev.simulator, "criteria": crit, "table3": ev.table3, "wins": w, "collisions": ev.collisions, "correlations": c,
            "adaptation": ev.adaptation, "speed_sweep": ev.sweep, "alone": ev.alone}
     lines += _alone_section(ev)
     _write_rows(out / "alone.csv", ev.alone)

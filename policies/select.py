@@ -76,16 +76,19 @@ def _sha256(path: Path) -> str:
 _ROW_FIELDS = ("sha256", "score", "collisions_per_agent")
 
 
-def _parse_scores(text: str) -> dict[str, dict]:
-    """Cached rows by SHA-256. A line that is not a complete row (say, the last one of a
-    process killed while writing) is ignored, so its checkpoint is scored again."""
+def _parse_scores(text: str, at: str, simulator: str) -> dict[str, dict]:
+    """Cached rows by SHA-256, of those scored at ``at`` on ``simulator`` (a row without
+    ``scored_at`` was scored at the baselines; one without ``simulator`` predates the key).
+    A line that is not a complete row (say, the last one of a process killed while writing)
+    is ignored, so its checkpoint is scored again."""
     known = {}
     for line in text.splitlines():
         try:
             row = json.loads(line)
         except ValueError:
             continue
-        if isinstance(row, dict) and all(k in row for k in _ROW_FIELDS):
+        if (isinstance(row, dict) and all(k in row for k in _ROW_FIELDS)
+                and row.get("scored_at", AT_BASELINES) == at and row.get("simulator") == simulator):
             known[row["sha256"]] = row
     return known
 
@@ -125,14 +128,12 @@ def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None =
                              + "); select among the snapshots of one run")
     (at,) = kinds
     text = cache.read_text() if cache is not None and cache.is_file() else ""
-    known = _parse_scores(text)
+    simulator = source_digest()
+    known = _parse_scores(text, at, simulator)
     if text and not text.endswith("\n"):
         with cache.open("a") as f:  # after a torn last line, new rows start on a line of their own
             f.write("\n")
     digests = [_sha256(p) for p in paths]
-    simulator = source_digest()
-    known = {d: r for d, r in known.items()
-             if r.get("scored_at", AT_BASELINES) == at and r.get("simulator") == simulator}
     todo = {d: p for p, d in zip(paths, digests) if d not in known}  # a file given twice is scored once
     with ProcessPoolExecutor(jobs) if jobs > 1 and len(todo) > 1 else nullcontext() as pool:
         for digest, row in zip(todo, (pool.map if pool else map)(_score, todo.values())):

@@ -232,7 +232,7 @@ def other_simulator(theirs, mine: dict) -> str:
     theirs = theirs if isinstance(theirs, dict) else {}
     if theirs.get("simulator") == mine.get("simulator"):
         return ""
-    return (f"made on another simulator (sim/ digest {theirs.get('simulator') or 'not recorded: before 2026-12-16'}, "
+    return (f"made on another simulator (sim/ digest {theirs.get('simulator') or 'not recorded: an older folder'}, "
             f"this one {mine.get('simulator')}); ")
 
 

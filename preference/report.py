@@ -163,7 +163,8 @@ def table_markdown(results: dict) -> str:
         "# Oracle preference experiment (SPEC §8, Fig. 5)",
         "",
         f"Controller: {ctrl.get('kind')}" + (f" ({ctrl.get('checkpoint')}, sha256 {ctrl.get('sha256', '')[:12]})"
-                                              if ctrl.get("kind") == "policy" else "") + ". "
+                                              if ctrl.get("kind") == "policy" else "")
+        + (f"; simulator {ctrl['simulator']} (digest of sim/*.py)" if ctrl.get("simulator") else "") + ". "
         f"{cfg['n_agents']} agents, {cfg['steps']} steps; {cfg['iterations']} iterations of "
         f"{cfg['n_query']} queries; N_update {cfg['n_update']}, N_sample {cfg['n_sample']}, "
         f"N_forward {cfg['n_forward']}; every w scored on {cfg['eval_seeds']} fresh env seeds.",

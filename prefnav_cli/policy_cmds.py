@@ -81,8 +81,8 @@ def evaluate(
         try:
             ev = Evaluation.from_json(stored)
             title = json.loads(stored.read_text()).get("title", "adaptable policy")
-        except (OSError, ValueError, KeyError) as exc:
-            raise typer.BadParameter(f"no readable evaluation in {stored} ({exc!r})", param_hint="--out") from None
+        except (OSError, ValueError) as exc:  # a missing file, bad JSON, or an older report's file
+            raise typer.BadParameter(f"cannot rebuild the report from {stored}: {exc}", param_hint="--out") from None
         write_report(ev, out, title=title)
         _echo_criteria(criteria(ev), out)
         return
@@ -119,7 +119,9 @@ def evaluate(
 
 
 def _echo_criteria(rows: list[dict], out: Path) -> None:
-    missed = [r["name"] for r in rows if not r["met"]]
+    from policies.evaluate import criterion_label
+
+    missed = [criterion_label(r) for r in rows if not r["met"]]
     typer.echo(f"acceptance targets met: {len(rows) - len(missed)} of {len(rows)}"
                + (f"; missed: {'; '.join(missed)}" if missed else "") + f" (details in {out / 'evaluation.md'})")
 

@@ -8,6 +8,7 @@ from policies.evaluate import (SWEEP_MAX_V, SWEEP_REWARD_PARTS, alone_params, ev
                                write_report)
 from sim import params as P
 from sim.scripted import ScriptedController
+from sim.version import source_digest
 
 
 def test_sweep_holds_the_penalties_and_other_motion_numbers_fixed():
@@ -181,11 +182,14 @@ def test_criteria_count_the_issue_targets_by_hand(short_evaluation):
     corr = {**short_evaluation.correlations, "maxV_vs_speed": 0.9, "maxW_vs_abs_angular": 0.69,
             "socialLimit_vs_t_social": float("nan")}
     rows = criteria(_with(short_evaluation, table3=table3, collisions=collisions, correlations=corr))
-    assert [r["met"] for r in rows] == [True, False, True, True, False, False]
-    assert rows[2]["name"] == "max collisions per agent (at max_mid, cafe)" and rows[2]["value"] == 0.1
+    by = {r["name"]: r for r in rows}
+    assert [r["met"] for r in rows] == [True, False, False, False, True, True, False, False]
+    assert by["Table III wins, cafe"]["value"] == 6
+    assert by["Table III wins, mixed"]["where"] == "not evaluated"  # a missing layout is not met
+    assert by["max collisions per agent"]["value"] == 0.1 and by["max collisions per agent"]["where"] == "max_mid, cafe"
     collisions["structured"]["min_min"] = 0.2  # one cell over the limit fails it
     rows = criteria(_with(short_evaluation, table3=table3, collisions=collisions, correlations=corr))
-    assert rows[2]["met"] is False and "min_min, structured" in rows[2]["name"]
+    assert rows[4]["met"] is False and rows[4]["where"] == "min_min, structured"
 
 
 def test_report_only_rebuilds_the_same_report_from_its_json(short_evaluation, tmp_path):
@@ -196,12 +200,24 @@ def test_report_only_rebuilds_the_same_report_from_its_json(short_evaluation, tm
     write_report(short_evaluation, tmp_path, title="scripted")
     md = (tmp_path / "evaluation.md").read_text()
     # the same controller on both sides wins nothing; it never collides in 40 steps and follows w_maxV
-    assert "## Acceptance targets: 2 of 5 met" in md and "| max collisions per agent | 0.000 | <= 0.1 | yes |" in md
+    assert "## Acceptance targets: 2 of 8 met" in md and "| max collisions per agent | 0.000 | <= 0.1 | yes |" in md
+    assert "| Table III wins, cafe (not evaluated) | — | >= 7/9 | no |" in md
+    assert f"simulator `{source_digest()}`" in md
     assert "per agent per 40 steps" in md  # the budget the rollouts had, not the default
     (tmp_path / "evaluation.md").unlink()
     res = CliRunner().invoke(app, ["evaluate", "--out", str(tmp_path), "--report-only"])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "evaluation.md").read_text() == md
-    assert "acceptance targets met: 2 of 5; missed: Table III wins, structured;" in res.output
+    assert "acceptance targets met: 2 of 8; missed: Table III wins, structured;" in res.output
     res = CliRunner().invoke(app, ["evaluate", "--out", str(tmp_path / "none"), "--report-only"])
-    assert res.exit_code == 2 and "no readable evaluation" in res.output and not (tmp_path / "none").exists()
+    assert res.exit_code == 2 and "cannot rebuild" in res.output and not (tmp_path / "none").exists()
+    res = CliRunner().invoke(app, ["evaluate", "--out", str(tmp_path), "--report-only", "--policy", "x.pt"])
+    assert res.exit_code == 2 and "takes no --policy" in " ".join(res.output.split())
+    # a file from before the alone rollouts is refused by name, and nothing is rewritten
+    doc = json.loads((tmp_path / "evaluation.json").read_text())
+    del doc["alone"]
+    (tmp_path / "evaluation.json").write_text(json.dumps(doc))
+    before = {p.name: p.stat().st_mtime_ns for p in tmp_path.iterdir()}
+    res = CliRunner().invoke(app, ["evaluate", "--out", str(tmp_path), "--report-only"])
+    assert res.exit_code == 2 and "has no alone" in " ".join(res.output.split())
+    assert {p.name: p.stat().st_mtime_ns for p in tmp_path.iterdir()} == before

@@ -144,7 +144,10 @@ def test_a_cached_score_from_another_simulator_is_scored_again(tmp_path):
     row["score"] = 1e6
     cache.write_text(json.dumps(row) + "\n")
     assert select([first], cache=cache)[1][0]["score"] == 1e6  # same simulator: reused
-    row["simulator"] = "0" * 16
-    cache.write_text(json.dumps(row) + "\n")
-    _, rows = select([first], cache=cache)
-    assert rows[0]["score"] != 1e6 and rows[0]["simulator"] == source_digest()
+    other = {**row, "simulator": "0" * 16, "score": -1e6}
+    cache.write_text(json.dumps(row) + "\n" + json.dumps(other) + "\n")  # a later row of another sim/
+    assert select([first], cache=cache)[1][0]["score"] == 1e6  # does not hide this simulator's row
+    for stale in (other, {k: v for k, v in row.items() if k != "simulator"}):  # another sim/, or none recorded
+        cache.write_text(json.dumps(stale) + "\n")
+        _, rows = select([first], cache=cache)
+        assert abs(rows[0]["score"]) != 1e6 and rows[0]["simulator"] == source_digest()

@@ -99,9 +99,13 @@ def test_landscape_places_baselines_and_a_methods_top1_consistently_with_the_exp
         run_landscape(out, controller=ctrl, controller_id={"kind": "scripted"}, envs=["structured"],
                       config=LandscapeConfig(samples=7, eval_seeds=2, n_agents=2, steps=15),
                       results_dir=results)
-    with pytest.raises(ExperimentMismatch, match="made on another simulator"):  # the same config, another sim/
-        run_landscape(out, controller=ctrl, controller_id={"kind": "scripted", "simulator": "0" * 16},
-                      envs=["structured"], config=config, results_dir=results)
+    for stored in ({"kind": "scripted"}, {"kind": "scripted", "simulator": "1" * 16}):  # none recorded, or another
+        run_file = out / "run.json"
+        run = json.loads(run_file.read_text())
+        run_file.write_text(json.dumps({**run, "controller": stored}))
+        with pytest.raises(ExperimentMismatch, match="made on another simulator"):  # the same config
+            run_landscape(out, controller=ctrl, controller_id={"kind": "scripted", "simulator": "0" * 16},
+                          envs=["structured"], config=config, results_dir=results)
 
 
 def _flat(text: str) -> str:

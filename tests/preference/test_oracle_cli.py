@@ -78,8 +78,9 @@ def test_a_folder_from_another_simulator_is_not_resumed(tmp_path):
     assert run["controller"]["simulator"]  # the folder names its simulator
     run["controller"]["simulator"] = "0" * 16
     (out / "run.json").write_text(json.dumps(run))
-    cells = sorted((out / "cells").iterdir())
+    (out / "cells" / next(iter(sorted((out / "cells").iterdir()))).name).unlink()  # one cell left to run
+    cells = {p.name: p.stat().st_mtime_ns for p in (out / "cells").iterdir()}
     again = runner.invoke(app, args)
     assert again.exit_code == 2 and "'--out'" in _flat(again.output)
     assert "made on another simulator (sim/ digest 0000000000000000" in _flat(again.output)
-    assert sorted((out / "cells").iterdir()) == cells  # nothing was run into it
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "cells").iterdir()} == cells  # nothing was run into it
