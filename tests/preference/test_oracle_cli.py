@@ -47,12 +47,17 @@ def test_report_only_needs_a_run(tmp_path):
     assert "'--out'" in _flat(result.output) and "no run.json" in _flat(result.output)
 
 
-def test_tiny_cli_run_writes_results_table_and_figure_and_resumes(tmp_path):
-    out = tmp_path / "run"
-    args = ["oracle", "--metric", "waypointDist", "--env", "structured", "--trials", "1",
+def _tiny_run(methods: str, out) -> list[str]:
+    """``prefnav oracle`` arguments of a one-cell, one-iteration run of ``methods`` (seconds)."""
+    return ["oracle", "--metric", "waypointDist", "--env", "structured", "--trials", "1",
             "--iterations", "1", "--n-query", "2", "--n-update", "10", "--n-sample", "10",
             "--n-forward", "2", "--agents", "2", "--steps", "15", "--eval-seeds", "1",
-            "--methods", "alg2,random", "--controller", "scripted", "--out", str(out)]
+            "--methods", methods, "--controller", "scripted", "--out", str(out)]
+
+
+def test_tiny_cli_run_writes_results_table_and_figure_and_resumes(tmp_path):
+    out = tmp_path / "run"
+    args = _tiny_run("alg2,random", out)
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     assert "controller: scripted" in result.output
@@ -69,10 +74,7 @@ def test_tiny_cli_run_writes_results_table_and_figure_and_resumes(tmp_path):
 
 def test_a_folder_from_another_simulator_is_not_resumed(tmp_path):
     out = tmp_path / "run"
-    args = ["oracle", "--metric", "waypointDist", "--env", "structured", "--trials", "1",
-            "--iterations", "1", "--n-query", "2", "--n-update", "10", "--n-sample", "10",
-            "--n-forward", "2", "--agents", "2", "--steps", "15", "--eval-seeds", "1",
-            "--methods", "random", "--controller", "scripted", "--out", str(out)]
+    args = _tiny_run("random", out)
     assert runner.invoke(app, args).exit_code == 0
     run = json.loads((out / "run.json").read_text())
     assert run["controller"]["simulator"]  # the folder names its simulator
