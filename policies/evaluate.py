@@ -60,20 +60,22 @@ class Evaluation:
     simulator: str | None = None
 
     @classmethod
-    def from_json(cls, path: Path) -> "Evaluation":
-        """The evaluation that :func:`write_report` stored in ``evaluation.json``.
+    def from_doc(cls, doc: dict, source: str = "evaluation.json") -> "Evaluation":
+        """The evaluation that :func:`write_report` stored in ``evaluation.json`` (read as ``doc``;
+        ``source`` names it in errors).
 
         Raises:
             ValueError: the file lacks a part the report needs (say, one from before the speed
                 sweep or the alone rollouts), named in the message.
         """
-        doc = json.loads(Path(path).read_text())
+        if not isinstance(doc, dict):
+            raise ValueError(f"{source} holds no evaluation (a JSON {type(doc).__name__}, not an object)")
         missing = [k for k in ("table3", "collisions", "adaptation", "correlations", "speed_sweep", "alone")
                    if not doc.get(k)]
         missing += [f"correlations.{k}" for k in (*SPEARMAN_TARGETS, "maxV_vs_speed_fixed_reward", "n_social_w")
                     if k not in (doc.get("correlations") or {})]
         if missing:
-            raise ValueError(f"{path} has no {', '.join(missing)}: it was written by an older prefnav evaluate; "
+            raise ValueError(f"{source} has no {', '.join(missing)}: it was written by an older prefnav evaluate; "
                              "run the evaluation again")
         return cls(table3=doc["table3"], collisions=doc["collisions"], adaptation=doc["adaptation"],
                    correlations=doc["correlations"], sweep=doc["speed_sweep"], fixed_w=doc.get("fixed_w", {}),

@@ -79,11 +79,11 @@ def evaluate(
                                      "or --fixed", param_hint="--report-only")
         stored = out / "evaluation.json"
         try:
-            ev = Evaluation.from_json(stored)
-            title = json.loads(stored.read_text()).get("title", "adaptable policy")
+            doc = json.loads(stored.read_text())
+            ev = Evaluation.from_doc(doc, source=str(stored))
         except (OSError, ValueError) as exc:  # a missing file, bad JSON, or an older report's file
             raise typer.BadParameter(f"cannot rebuild the report from {stored}: {exc}", param_hint="--out") from None
-        write_report(ev, out, title=title)
+        write_report(ev, out, title=doc.get("title", "adaptable policy"))
         _echo_criteria(criteria(ev), out)
         return
 
