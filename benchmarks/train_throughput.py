@@ -1,14 +1,18 @@
 """Training speed: SAC updates/s at the shipped network size, environment steps/s of the
-training environment (E x 10 agents, random actions), and the latency of one batched
-``act`` for 20 agents (rendering one pair costs T of these).
+training environment (E x 10 agents, acting with the policy), updates/s of real training runs
+with the environments stepped in turn or by the collector process (policies.collector), and the
+latency of one batched ``act`` for 20 agents (rendering one pair costs T of these).
 
 Medians over repeats; one JSON object per measurement; the latest output is kept in
 benchmarks/results/train_throughput.jsonl. Run it on an otherwise idle machine.
 """
 from __future__ import annotations
 
+import csv
 import json
 import os
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -20,6 +24,7 @@ from policies.networks import Actor
 from policies.policy import Policy
 from policies.replay import SequenceReplay
 from policies.sac import SAC
+from policies.train import train, training_world
 from sim import params as P
 from sim.bank import World
 from sim.env import NavEnv
@@ -36,6 +41,34 @@ def median_rate(fn, n: int, repeats: int) -> float:
             fn()
         rates.append(n / (time.perf_counter() - t0))
     return float(np.median(rates))
+
+
+def training_run_rates(parallel: bool, pool: Path, minutes: float) -> list[float]:
+    """updates/s of one fresh training run at the shipped sizes (a 4-layout pool), read from its
+    metrics rows: each is the rate over the 5 s before an episode ended."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        out.mkdir()
+        shutil.copy(pool, out / "layout_pool.pkl")
+        cfg = TrainConfig(n_mazes=2, n_rooms=2, parallel_collection=parallel, keep_snapshots=False)
+        train(cfg, out, minutes=minutes, progress=False)
+        rows = list(csv.DictReader((out / "metrics.csv").open()))
+    return [float(r["updates_per_s"]) for r in rows if float(r["updates_per_s"]) > 0]
+
+
+def compare_collection(minutes: float = 1.5, repeats: int = 2) -> list[dict]:
+    with tempfile.TemporaryDirectory() as tmp:
+        pool = Path(tmp) / "pool.pkl"
+        training_world(TrainConfig(n_mazes=2, n_rooms=2), cache=pool, progress=False)
+        rates: dict[bool, list[float]] = {False: [], True: []}
+        for _ in range(repeats):  # alternate, so that drift in the machine's load hits both
+            for parallel in (False, True):
+                rates[parallel] += training_run_rates(parallel, pool, minutes)
+    inline, process = (float(np.median(rates[p])) for p in (False, True))
+    return [{"benchmark": "training_updates_per_s", "collection": "in turn (parallel_collection=False)",
+             "value": round(inline, 2), "windows": len(rates[False])},
+            {"benchmark": "training_updates_per_s", "collection": "collector process (parallel_collection=True)",
+             "value": round(process, 2), "windows": len(rates[True]), "speedup": round(process / inline, 2)}]
 
 
 def main(repeats: int = 5) -> list[dict]:
@@ -78,7 +111,11 @@ def main(repeats: int = 5) -> list[dict]:
                 "n_envs": cfg.n_envs, "n_agents": cfg.n_agents, "includes": "policy sampling + env.step"})
     cycle = 1.0 / (1.0 / sps / cfg.updates_per_step + 1.0 / ups)
     out.append({"benchmark": "training_updates_per_s_estimate", "value": round(cycle, 2),
-                "note": f"{cfg.updates_per_step} updates per env step: 1/(1/(sps*ups_per_step) + 1/ups)"})
+                "overlapped": round(min(sps * cfg.updates_per_step, ups), 2),
+                "note": f"{cfg.updates_per_step} updates per env step; in turn 1/(1/(sps*ups_per_step) + 1/ups), "
+                        "overlapped (collector process) min(sps*ups_per_step, ups)"})
+
+    out += compare_collection()
 
     pol = Policy(sac.actor, cfg.net)
     o20 = rng.uniform(0, 3, (2, 10, 26))

@@ -45,7 +45,9 @@ class TrainConfig:
     updates_per_step: float = 0.5  #: gradient updates per batched env step (E*N transitions)
     grad_clip: float = 10.0
     actor_average: float = 0.999  #: Polyak factor of the averaged actor that snapshots also keep (0: none)
-    torch_threads: int = 1  #: 1: the env steps on the other core; OpenMP spin-waits when oversubscribed
+    torch_threads: int = 1  #: 1: the collector steps the environments on the other core; OpenMP spin-waits when oversubscribed
+    parallel_collection: bool = True  #: step the environments in a second process while this one updates (policies.collector); False: in turn, in this process, with the same results
+    collect_steps: int = 20  #: env steps per collection round: the acting actor lags the learner by at most collect_steps * updates_per_step updates
 
     checkpoint_minutes: float = 1.5  #: often: the best policy can come early (selection picks among snapshots)
     keep_snapshots: bool = True  #: also keep every checkpoint's policy under snapshots/ (for `prefnav select`)

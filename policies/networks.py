@@ -68,10 +68,11 @@ class Actor(nn.Module):
         return mu, log_std, h
 
     @staticmethod
-    def sample(mu, log_std):
+    def sample(mu, log_std, generator: torch.Generator | None = None):
         """Reparameterised tanh-Gaussian sample and its log-probability ``(..., 1)``."""
         std = log_std.exp()
-        u = mu + std * torch.randn_like(mu)
+        noise = torch.randn_like(mu) if generator is None else torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
+        u = mu + std * noise
         a = torch.tanh(u)
         logp = (-0.5 * ((u - mu) / std) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1, keepdim=True)
         logp = logp - (2.0 * (math.log(2.0) - u - nn.functional.softplus(-2.0 * u))).sum(-1, keepdim=True)

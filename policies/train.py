@@ -2,7 +2,8 @@
 
 Each of the E x N agents samples its own w from p_W at every episode start; each episode runs
 on a layout drawn from a pool of procedurally generated mazes and furnished rooms (never the
-evaluation layouts). The run checkpoints itself every few minutes and resumes from the
+evaluation layouts). Collection runs in rounds, beside the updates (policies.collector). The
+run checkpoints itself every few minutes and resumes from the
 checkpoint (network, optimiser and counters; the replay memory is refilled, not saved).
 """
 from __future__ import annotations
@@ -15,21 +16,19 @@ import os
 import pickle
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from policies.collector import InlineCollector, ProcessCollector
 from policies.config import TrainConfig
-from policies.networks import Actor
 from policies.policy import Policy
 from policies.replay import SequenceReplay
 from policies.sac import SAC
 from sim import params as P
 from sim.bank import World
-from sim.env import NavEnv
 from sim.layout import make_layout
 
 POOL_VERSION = 1
@@ -63,18 +62,6 @@ def training_world(cfg: TrainConfig, cache: Path | None = None, progress: bool =
     return world
 
 
-@dataclass
-class EpisodeStats:
-    ret: np.ndarray
-    waypoints: np.ndarray
-    stops: np.ndarray
-    collisions: np.ndarray
-
-    @classmethod
-    def zeros(cls, shape):
-        return cls(*(np.zeros(shape) for _ in range(4)))
-
-
 def _learning_curve(csv_path: Path, out: Path) -> None:
     import matplotlib
 
@@ -98,9 +85,15 @@ def _learning_curve(csv_path: Path, out: Path) -> None:
     plt.close(fig)
 
 
+def actor_weights(actor: torch.nn.Module) -> dict[str, np.ndarray]:
+    """The actor's weights as plain arrays (what a round hands the collector)."""
+    return {k: v.detach().numpy().copy() for k, v in actor.state_dict().items()}
+
+
 def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = False,
-          progress: bool = True) -> Path:
-    """Train for ``minutes`` of wall time; returns the policy checkpoint path."""
+          progress: bool = True, rounds: int | None = None) -> Path:
+    """Train for ``minutes`` of wall time (or ``rounds`` collection rounds, if given, whichever
+    ends first); returns the policy checkpoint path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     state_path = out / "train_state.pt"
@@ -118,22 +111,17 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
         resumed = True
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
 
-    world = training_world(cfg, cache=out / "layout_pool.pkl", progress=progress)
-    if cfg.fixed_params:
-        w_fixed = P.parse(cfg.fixed_params)
-        sampler = lambda rng, n: np.broadcast_to(w_fixed, (n, P.DIM)).copy()  # noqa: E731
-    else:
-        sampler = lambda rng, n: P.sample(rng, n)  # noqa: E731
     run_seed = cfg.seed + 7 * counters["episodes"] + 1  # a resumed run sees fresh episodes
-    env = NavEnv(world, n_envs=cfg.n_envs, n_agents=cfg.n_agents, max_steps=cfg.episode_steps, seed=run_seed,
-                 layout_sampler=lambda rng: int(rng.integers(len(world))), params_sampler=sampler)
+    warmup = cfg.warmup_steps if not resumed and counters["env_steps"] < cfg.warmup_steps else 0
+    pool_cache = out / "layout_pool.pkl"
+    if cfg.parallel_collection:
+        collector = ProcessCollector(cfg, pool_cache, run_seed, warmup, progress)
+    else:
+        collector = InlineCollector(cfg, training_world(cfg, cache=pool_cache, progress=progress), run_seed, warmup)
     rng = np.random.default_rng(run_seed)
-    obs = env.reset()
     S = cfg.n_envs * cfg.n_agents
     seq_len = cfg.burn_in + cfg.train_len
     replay = SequenceReplay(cfg.replay_steps, S, 26, P.DIM, 2, cfg.episode_steps)
-    hidden = torch.zeros(1, S, cfg.net.gru_hidden)
-    stats = EpisodeStats.zeros((cfg.n_envs, cfg.n_agents))
     metrics_path = out / "metrics.csv"
     new_file = not metrics_path.is_file() or not resumed
     mf = metrics_path.open("w" if new_file else "a", newline="")
@@ -145,7 +133,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
     budget = minutes * 60.0
     start = time.perf_counter()
     last_ckpt = start
-    update_credit = 0.0
+    update_credit, owed = 0.0, 0
     window = {"t": start, "updates": 0, "steps": 0}
     rates = {"updates_per_s": 0.0, "env_steps_per_s": 0.0}
     bar = tqdm(total=int(budget), unit="s", desc="train", disable=not progress,
@@ -171,69 +159,59 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
         _learning_curve(metrics_path, out / "learning_curve.png")
 
     checkpoint.mark = start
-    warm = (not resumed) and counters["env_steps"] < cfg.warmup_steps
+    # Learning starts once the replay holds whole sequences (and, in a fresh run, after the
+    # random-action warm-up).
+    first_update_after = warmup if warmup else seq_len + 1
     steps_this_run = 0
-    while True:
-        now = time.perf_counter()
-        if now - start >= budget:
-            break
-        w_norm = P.normalize(env.w).reshape(S, P.DIM).astype(np.float32)
-        if warm and steps_this_run < cfg.warmup_steps:
-            action = rng.uniform(-1, 1, (S, 2))
-        else:
-            with torch.no_grad():
-                mu, log_std, hidden = sac.actor(torch.from_numpy(obs.reshape(S, 1, 26)),
-                                                torch.from_numpy(w_norm[:, None]), hidden)
-                action = Actor.sample(mu, log_std)[0][:, 0].numpy()
-        res = env.step(action.reshape(cfg.n_envs, cfg.n_agents, 2))
-        replay.add(obs.reshape(S, 26), w_norm, action, res.reward.reshape(S))
-        stats.ret += res.reward
-        stats.waypoints += res.parts["waypoint"]
-        stats.stops += res.stop & ~res.collision
-        stats.collisions += res.collision
-        if res.truncated.any():
-            done = np.repeat(res.truncated, cfg.n_agents)
-            hidden[:, torch.from_numpy(done)] = 0.0
-            tr = res.truncated
-            last_episode = {"episode_return": float(stats.ret[tr].mean()),
-                            "waypoints": float(stats.waypoints[tr].mean()),
-                            "stops": float(stats.stops[tr].mean()),
-                            "collisions": float(stats.collisions[tr].mean())}
-            for arr in (stats.ret, stats.waypoints, stats.stops, stats.collisions):
-                arr[tr] = 0.0
-            counters["episodes"] += int(tr.sum())
-            writer.writerow({"wall_s": round(counters["wall_s"] + time.perf_counter() - checkpoint.mark, 1),
-                             "env_steps": counters["env_steps"], "updates": counters["updates"],
-                             "episodes": counters["episodes"], **last_episode,
-                             **{k: last_losses.get(k, "") for k in ("loss_q", "loss_pi", "alpha", "entropy")},
-                             **rates})
-        obs = res.obs
-        counters["env_steps"] += 1
-        steps_this_run += 1
-        window["steps"] += 1
-
-        if replay.can_sample(seq_len) and steps_this_run > (cfg.warmup_steps if warm else seq_len + 1):
-            update_credit += cfg.updates_per_step
-            while update_credit >= 1.0:
-                batch = replay.sample(rng, cfg.batch_sequences, seq_len)
-                last_losses = sac.update(*batch)
+    rounds_done = 0
+    try:
+        while True:
+            now = time.perf_counter()
+            if now - start >= budget or (rounds is not None and rounds_done >= rounds):
+                break
+            collector.start(actor_weights(sac.actor), cfg.collect_steps)
+            for _ in range(owed):  # what the last round earned, while this one is collected
+                last_losses = sac.update(*replay.sample(rng, cfg.batch_sequences, seq_len))
                 counters["updates"] += 1
                 window["updates"] += 1
-                update_credit -= 1.0
+            data = collector.finish()
+            rounds_done += 1
+            ends = {e["step"]: e for e in data.episode_ends}
+            for k in range(len(data.rew)):
+                replay.add(data.obs[k], data.w[k], data.act[k], data.rew[k])
+                if k in ends:
+                    e = ends[k]
+                    last_episode = {key: e[key] for key in ("episode_return", "waypoints", "stops", "collisions")}
+                    counters["episodes"] += e["episodes"]
+                    writer.writerow({"wall_s": round(counters["wall_s"] + time.perf_counter() - checkpoint.mark, 1),
+                                     "env_steps": counters["env_steps"], "updates": counters["updates"],
+                                     "episodes": counters["episodes"], **last_episode,
+                                     **{key: last_losses.get(key, "") for key in ("loss_q", "loss_pi", "alpha", "entropy")},
+                                     **rates})
+                counters["env_steps"] += 1
+                steps_this_run += 1
+                window["steps"] += 1
+                if replay.can_sample(seq_len) and steps_this_run > first_update_after:
+                    update_credit += cfg.updates_per_step
+            owed = int(update_credit)
+            update_credit -= owed
 
-        if now - window["t"] >= 5.0:
-            dt = now - window["t"]
-            rates = {"updates_per_s": round(window["updates"] / dt, 2), "env_steps_per_s": round(window["steps"] / dt, 2)}
-            window = {"t": now, "updates": 0, "steps": 0}
-            bar.n = int(min(budget, now - start))
-            bar.set_postfix_str(
-                f"upd/s {rates['updates_per_s']:.1f} | updates {counters['updates']} | "
-                f"ret {last_episode.get('episode_return', math.nan):.1f} | "
-                f"wp {last_episode.get('waypoints', math.nan):.1f} | stops {last_episode.get('stops', math.nan):.1f}")
-            bar.refresh()
-        if now - last_ckpt >= cfg.checkpoint_minutes * 60.0:
-            checkpoint()
-            last_ckpt = now
+            now = time.perf_counter()
+            if now - window["t"] >= 5.0:
+                dt = now - window["t"]
+                rates = {"updates_per_s": round(window["updates"] / dt, 2), "env_steps_per_s": round(window["steps"] / dt, 2)}
+                window = {"t": now, "updates": 0, "steps": 0}
+                bar.n = int(min(budget, now - start))
+                bar.set_postfix_str(
+                    f"upd/s {rates['updates_per_s']:.1f} | updates {counters['updates']} | "
+                    f"ret {last_episode.get('episode_return', math.nan):.1f} | "
+                    f"wp {last_episode.get('waypoints', math.nan):.1f} | stops {last_episode.get('stops', math.nan):.1f}")
+                bar.refresh()
+            if now - last_ckpt >= cfg.checkpoint_minutes * 60.0:
+                checkpoint()
+                last_ckpt = now
+    finally:
+        collector.close()
     checkpoint()
     bar.close()
     mf.close()

@@ -10,7 +10,7 @@ from policies.config import NetConfig, TrainConfig
 from policies.policy import load_policy
 from policies.train import train
 
-TINY = dict(n_envs=2, n_agents=3, episode_steps=12, n_mazes=1, n_rooms=1, warmup_steps=8, burn_in=2, train_len=4,
+TINY = dict(parallel_collection=False, n_envs=2, n_agents=3, episode_steps=12, n_mazes=1, n_rooms=1, warmup_steps=8, burn_in=2, train_len=4,
             batch_sequences=4, replay_steps=200, updates_per_step=1.0, checkpoint_minutes=100.0,
             net=NetConfig(obs_hidden=8, w_hidden=8, action_hidden=8, merge_hidden=8, gru_hidden=8, head_hidden=8))
 
@@ -80,3 +80,32 @@ def test_cli_refuses_a_bad_or_changed_layout_growth_before_training(tmp_path):
         res = CliRunner().invoke(app, ["train", "--out", str(out), *args], env={"COLUMNS": "250"})
         assert res.exit_code == 2 and "--layout-growth" in res.output and message in res.output, (args, res.output)
     assert sorted(p.name for p in out.iterdir()) == ["config.json", "train_state.pt"]
+
+
+def test_the_collector_process_gives_the_same_run_as_collecting_in_turn(tmp_path):
+    states, metrics = {}, {}
+    for parallel in (False, True):
+        out = tmp_path / f"parallel_{parallel}"
+        cfg = TrainConfig(**{**TINY, "parallel_collection": parallel, "collect_steps": 5})
+        train(cfg, out, minutes=10.0, rounds=12, progress=False)
+        states[parallel] = torch.load(out / "train_state.pt", weights_only=False)
+        metrics[parallel] = [{k: v for k, v in r.items() if k not in ("wall_s", "updates_per_s", "env_steps_per_s")}
+                             for r in csv.DictReader((out / "metrics.csv").open())]
+    inline, process = states[False], states[True]
+    assert inline["counters"]["env_steps"] == process["counters"]["env_steps"] == 60  # 12 rounds of 5 steps
+    assert inline["counters"]["updates"] == process["counters"]["updates"] > 0
+    assert inline["counters"]["episodes"] == process["counters"]["episodes"] == 2 * (60 // 12)
+    for net in ("actor", "q1", "q2", "actor_avg"):
+        for name, value in inline["sac"][net].items():
+            assert torch.equal(value, process["sac"][net][name]), (net, name)
+    assert metrics[False] == metrics[True] and len(metrics[False]) == 60 // 12
+
+
+def test_a_failing_collector_process_reports_its_error(tmp_path):
+    import pytest
+
+    from policies.collector import CollectorError, ProcessCollector
+
+    cfg = TrainConfig(**{**TINY, "fixed_params": "no_such_baseline"})
+    with pytest.raises(CollectorError, match="no_such_baseline"):
+        ProcessCollector(cfg, tmp_path / "pool.pkl", run_seed=1, warmup_steps=0, progress=False)
