@@ -5,6 +5,7 @@ weights and metadata. Loading needs none of the training state.
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import asdict
 from pathlib import Path
 
@@ -25,6 +26,16 @@ VERSION = 1
 #: trajectory independent of what else is in its rollout (tests/policies/test_policy_parts.py).
 MIN_ACT_ROWS = 8
 DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "adaptable.pt"
+
+
+def file_sha256(path) -> str:
+    """SHA-256 of a file (a checkpoint), read in blocks: what results record to name the policy
+    that made them."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 class PolicyLoadError(ValueError):

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from policies.policy import fixed_w_name, load_policy
+from policies.policy import file_sha256, fixed_w_name, load_policy
 from sim import params as P
 from sim.bank import World
 from sim.layout import make_layout
@@ -65,12 +65,6 @@ def _score(path: Path) -> dict:
     pol = load_policy(path)
     return {"checkpoint": str(path), "updates": pol.meta.get("updates"),
             "averaged": bool(pol.meta.get("averaged")), "scored_at": scored_at(pol), **validation_score(pol)}
-
-
-def _sha256(path: Path) -> str:
-    import hashlib
-
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 _ROW_FIELDS = ("sha256", "score", "collisions_per_agent")
@@ -133,7 +127,7 @@ def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None =
     if text and not text.endswith("\n"):
         with cache.open("a") as f:  # after a torn last line, new rows start on a line of their own
             f.write("\n")
-    digests = [_sha256(p) for p in paths]
+    digests = [file_sha256(p) for p in paths]
     todo = {d: p for p, d in zip(paths, digests) if d not in known}  # a file given twice is scored once
     with ProcessPoolExecutor(jobs) if jobs > 1 and len(todo) > 1 else nullcontext() as pool:
         for digest, row in zip(todo, (pool.map if pool else map)(_score, todo.values())):

@@ -225,6 +225,18 @@ def plan(metrics, envs, trials: int, methods) -> list[tuple[str, int, str, str]]
             for metric in metrics for method in methods]
 
 
+def controller_identity(controller, checkpoint: Path | None = None, sha256: str | None = None) -> dict:
+    """What a folder of results records about what rendered it: the controller (for a policy its
+    checkpoint's file name and SHA-256) and the simulator (``sim.version.source_digest``), so that
+    it is never resumed, or replayed, with another."""
+    from sim.version import source_digest
+
+    if checkpoint is None:
+        return {"kind": "scripted", "simulator": source_digest()}
+    return {"kind": "policy", "checkpoint": Path(checkpoint).name, "sha256": sha256, "name": controller.name,
+            "simulator": source_digest()}
+
+
 def other_simulator(theirs, mine: dict) -> str:
     """``"made on another simulator (...); "`` when the stored controller identity names another
     simulator than ``mine`` (or none: it predates the key), else ``""``: the reason a rerun

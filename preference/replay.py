@@ -6,7 +6,10 @@ queries) and then reports what the file cannot: how often each candidate was in 
 whether the top-1 by mu survives other posterior samples (Monte-Carlo noise of mu with
 N_forward weight samples), and mu from many samples against the candidates' metric::
 
-    python -m preference.replay waypointDist structured 1 [--results preference/results/policy-215k] [--out FILE.json]
+    python -m preference.replay waypointDist structured 1 [--results preference/results/policy-215k-sweep] [--out FILE.json]
+
+With ``--results`` the folder must have been made by this controller on this simulator (its
+``run.json``), and the rerun uses its budgets; otherwise it is refused before rerunning.
 
 About a minute with the paper's budgets.
 """
@@ -20,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import spearmanr
 
-from .experiment import ENVIRONMENTS, ExperimentConfig, eval_seeds, run_trial
+from .experiment import ENVIRONMENTS, ExperimentConfig, controller_identity, eval_seeds, other_simulator, run_trial
 from .oracle import METRICS, MetricEvaluator, PairRenderer
 from .selection import rank_of_best_scored
 
@@ -81,6 +84,24 @@ def replay(metric: str, env: str, trial: int, controller, config: ExperimentConf
     }
 
 
+def stored_cell(results: Path, metric: str, env: str, trial: int, identity: dict, error) -> tuple[dict, ExperimentConfig]:
+    """The stored Algorithm 2 cell and the run's budgets, or ``error(message)`` before a minute of
+    rerunning when the folder was made by another controller or simulator (its rerun could not
+    match) or lacks the cell."""
+    run_file = results / "run.json"
+    if not run_file.is_file():
+        error(f"--results: {results} is not an oracle-experiment folder (no run.json)")
+    run = json.loads(run_file.read_text())
+    theirs = run.get("controller")
+    if theirs != identity:
+        error(f"--results: {results} was {other_simulator(theirs, identity) or 'made with another controller; '}"
+              f"it records {theirs}, this replay would use {identity}")
+    path = results / "cells" / f"{metric}__{env}__t{trial}__alg2.json"
+    if not path.is_file():
+        error(f"--results: no Algorithm 2 cell {path}")
+    return json.loads(path.read_text()), ExperimentConfig.from_dict(run["config"])
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("metric", choices=METRICS)
@@ -92,24 +113,24 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     if args.trial < 0:
         ap.error("trial must be >= 0")
-    stored = None
-    if args.results is not None:
-        path = args.results / "cells" / f"{args.metric}__{args.env}__t{args.trial}__alg2.json"
-        if not path.is_file():
-            ap.error(f"--results: no Algorithm 2 cell {path}")
-        stored = json.loads(path.read_text())
     import torch
 
     torch.set_num_threads(1)
     if args.controller == "policy":
         from policies import DEFAULT_CHECKPOINT, load_policy
+        from policies.policy import file_sha256
 
         controller = load_policy(DEFAULT_CHECKPOINT)
+        identity = controller_identity(controller, DEFAULT_CHECKPOINT, file_sha256(DEFAULT_CHECKPOINT))
     else:
         from sim.scripted import ScriptedController
 
         controller = ScriptedController()
-    doc = replay(args.metric, args.env, args.trial, controller, stored=stored)
+        identity = controller_identity(controller)
+    stored, config = None, ExperimentConfig()
+    if args.results is not None:
+        stored, config = stored_cell(args.results, args.metric, args.env, args.trial, identity, ap.error)
+    doc = replay(args.metric, args.env, args.trial, controller, config=config, stored=stored)
     if doc["matches_stored_cell"] is False:
         print("replay: the rerun differs from the stored cell", file=sys.stderr)
     text = json.dumps(doc, indent=1)

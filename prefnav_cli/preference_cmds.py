@@ -4,7 +4,6 @@ Bad options are reported as :class:`typer.BadParameter` naming the option (exit 
 """
 from __future__ import annotations
 
-import hashlib
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -47,21 +46,13 @@ def _controller_cb(value: Optional[str]) -> Optional[str]:
     return value
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def pick_controller(kind: Optional[str], policy: Optional[Path]):
     """``(controller, identity, message)``; policy when asked or when the checkpoint exists.
 
     The identity names the simulator too (``sim.version.source_digest``), so that a folder of
     results is never resumed on another simulator."""
     from policies import DEFAULT_CHECKPOINT
-    from sim.version import source_digest
+    from preference.experiment import controller_identity
 
     path = Path(policy) if policy is not None else DEFAULT_CHECKPOINT
     if kind is None:
@@ -73,17 +64,16 @@ def pick_controller(kind: Optional[str], policy: Optional[Path]):
     if kind == "scripted":
         from sim.scripted import ScriptedController
 
-        return (ScriptedController(), {"kind": "scripted", "simulator": source_digest()},
-                f"controller: scripted ({reason})")
+        controller = ScriptedController()
+        return controller, controller_identity(controller), f"controller: scripted ({reason})"
     from policies import PolicyLoadError, load_policy
+    from policies.policy import file_sha256
 
     try:
         pol = load_policy(path)
     except PolicyLoadError as exc:
         raise typer.BadParameter(str(exc), param_hint="'--controller' / '--policy'") from None
-    ident = {"kind": "policy", "checkpoint": path.name, "sha256": _sha256(path), "name": pol.name,
-             "simulator": source_digest()}
-    return pol, ident, f"controller: policy {path} ({reason})"
+    return pol, controller_identity(pol, path, file_sha256(path)), f"controller: policy {path} ({reason})"
 
 
 @app.command()

@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 from policies.config import NetConfig
 from policies.networks import Actor
 from policies import select as select_module
-from policies.policy import Policy, load_policy
-from policies.select import VALIDATION_LAYOUTS, SelectionError, _sha256, select, validation_params, validation_score
+from policies.policy import Policy, file_sha256, load_policy
+from policies.select import VALIDATION_LAYOUTS, SelectionError, select, validation_params, validation_score
 from prefnav_cli.main import app
 from sim import params as P
 from sim.version import source_digest
@@ -127,7 +127,7 @@ def test_a_cached_score_at_the_baselines_is_not_taken_for_a_fixed_w_checkpoint(t
     fixed = _fixed_checkpoint(tmp_path / "fixed.pt")
     cache = tmp_path / "scores.jsonl"
     # a row as written before fixed-w checkpoints were scored at their own w: no scored_at
-    cache.write_text(json.dumps({"sha256": _sha256(fixed), "score": 1e6, "collisions_per_agent": 0.0,
+    cache.write_text(json.dumps({"sha256": file_sha256(fixed), "score": 1e6, "collisions_per_agent": 0.0,
                                  "simulator": source_digest()}) + "\n")
     _, rows = select([fixed], cache=cache)
     assert rows[0]["score"] != 1e6 and rows[0]["scored_at"] == "mid_mid"

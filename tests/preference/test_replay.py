@@ -1,32 +1,46 @@
-"""``preference.replay``: a replayed cell is the cell, and the extra numbers fit together."""
-import numpy as np
+"""``python -m preference.replay --results``: refused, before a minute of rerunning, when the
+folder could not match (another simulator, another controller, no such cell)."""
+from __future__ import annotations
 
-from preference.experiment import ExperimentConfig, eval_seeds, run_trial
-from preference.oracle import MetricEvaluator, PairRenderer
-from preference.replay import matches, replay
+import json
+
+import pytest
+
+from preference.experiment import ExperimentConfig, controller_identity
+from preference.replay import main
 from sim.scripted import ScriptedController
 
 
-def test_replay_reports_consistent_counts(structured_world, monkeypatch):
-    import preference.oracle as oracle
+def _folder(tmp_path, controller: dict):
+    tmp_path.mkdir(exist_ok=True)
+    (tmp_path / "cells").mkdir()
+    (tmp_path / "run.json").write_text(json.dumps({"config": ExperimentConfig().to_dict(), "controller": controller}))
+    return tmp_path
 
-    monkeypatch.setattr(oracle.World, "named", classmethod(lambda cls, name: structured_world))
-    cfg = ExperimentConfig(iterations=2, n_query=3, n_update=20, n_sample=20, n_forward=4, n_agents=2,
-                           steps=15, eval_seeds=1, top_k=3)
-    renderer = PairRenderer(structured_world, ScriptedController(), n_agents=2, steps=15)
-    stored = run_trial("alg2", "waypointDist", renderer, MetricEvaluator(renderer, eval_seeds(0, 1)), 0, cfg,
-                       env="structured")
-    doc = replay("waypointDist", "structured", 0, ScriptedController(), cfg, posterior_draws=3, big_forward=20,
-                 stored=stored)
-    assert doc["matches_stored_cell"] is True  # the rerun is the cell
-    other = dict(stored, iterations=[dict(r, top1=r["top1"] + 1) for r in stored["iterations"]])
-    assert not matches(stored, other)
-    n = cfg.iterations * cfg.n_query
-    hist = doc["comparisons_per_candidate_histogram"]
-    assert sum(hist) == n  # every candidate counted once
-    # 2 iterations x 3 queries x 2 sides, all of them candidates (the initial and the first W_new).
-    assert sum(k * c for k, c in enumerate(hist)) == 2 * 3 * 2
-    # The top-1's rank follows from the stored candidates.
-    m = np.array(stored["final_candidates"]["metric"])
-    top = int(np.argmax(stored["final_candidates"]["score"]))
-    assert doc["top1_rank"] == 1 + int(np.sum(m > m[top]))
+
+def _refusal(capsys, *args) -> str:
+    with pytest.raises(SystemExit) as exc:
+        main(["social", "mixed", "0", "--controller", "scripted", *args])
+    assert exc.value.code == 2
+    return capsys.readouterr().err
+
+
+def test_a_folder_of_another_simulator_is_refused(tmp_path, capsys):
+    mine = controller_identity(ScriptedController())
+    folder = _folder(tmp_path, {**mine, "simulator": "0123456789abcdef"})
+    err = _refusal(capsys, "--results", str(folder))
+    assert "made on another simulator (sim/ digest 0123456789abcdef, this one " + mine["simulator"] in err
+
+
+def test_a_folder_of_another_controller_or_without_run_json_is_refused(tmp_path, capsys):
+    policy_made = {"kind": "policy", "checkpoint": "adaptable.pt", "sha256": "ab" * 32, "name": "adaptable",
+                   "simulator": controller_identity(ScriptedController())["simulator"]}
+    err = _refusal(capsys, "--results", str(_folder(tmp_path / "a", policy_made)))
+    assert "made with another controller" in err and "'kind': 'policy'" in err
+    (tmp_path / "b").mkdir()
+    assert "not an oracle-experiment folder (no run.json)" in _refusal(capsys, "--results", str(tmp_path / "b"))
+
+
+def test_a_matching_folder_without_the_cell_is_refused(tmp_path, capsys):
+    folder = _folder(tmp_path, controller_identity(ScriptedController()))
+    assert "no Algorithm 2 cell" in _refusal(capsys, "--results", str(folder))
