@@ -106,23 +106,27 @@ class InlineCollector:
         return out
 
 
-def _serve(conn, cfg_dict: dict, pool_cache: str, run_seed: int, warmup_steps: int, progress: bool) -> None:
+def _serve(conn, cfg_dict: dict, pool_cache: str, run_seed: int, warmup_steps: int, torch_threads: int,
+           progress: bool) -> None:
     """The collector process: build (or read) the layout pool, then answer rounds until told to stop."""
-    from policies.train import training_world  # the pool builder lives with the trainer
-
     try:
+        from policies.train import training_world  # the pool builder lives with the trainer
+
         cfg = TrainConfig.from_dict(cfg_dict)
-        torch.set_num_threads(1)
+        torch.set_num_threads(torch_threads)  # the learner's: the same kernels, the same rounding
         world = training_world(cfg, cache=Path(pool_cache), progress=progress)
         collector = InlineCollector(cfg, world, run_seed, warmup_steps)
         conn.send(("ready", None))
         while True:
-            msg = conn.recv()
+            try:
+                msg = conn.recv()
+            except EOFError:
+                return  # the learner is gone: nothing to report to
             if msg is None:
-                break
+                return
             conn.send(("round", collector.collect(*msg)))
-    except (EOFError, KeyboardInterrupt):
-        pass  # the learner is gone or stopping: nothing to report to
+    except KeyboardInterrupt:
+        pass  # Ctrl-C reaches the whole process group; the learner handles it
     except BaseException:  # noqa: BLE001 - anything else goes back to the learner, with its traceback
         try:
             conn.send(("error", traceback.format_exc()))
@@ -138,33 +142,53 @@ class ProcessCollector:
         self.conn, child = ctx.Pipe()
         # Not a daemon: the child may compile the layout pool with worker processes of its own.
         self.proc = ctx.Process(target=_serve, name="prefnav-collector", daemon=False,
-                                args=(child, cfg.to_dict(), str(pool_cache), run_seed, warmup_steps, progress))
+                                args=(child, cfg.to_dict(), str(pool_cache), run_seed, warmup_steps,
+                                      torch.get_num_threads(), progress))
         self.proc.start()
         child.close()
-        self._receive("ready")
+        self.in_flight = False
+        try:
+            self._receive("ready")
+        except BaseException:
+            self.close()
+            raise
+
+    def _died(self) -> CollectorError:
+        self.proc.join(timeout=5)
+        return CollectorError(f"the collector process exited (code {self.proc.exitcode}) without a reply")
 
     def _receive(self, expected: str):
         try:
             kind, payload = self.conn.recv()
-        except EOFError:
-            self.proc.join(timeout=5)
-            raise CollectorError(f"the collector process exited (code {self.proc.exitcode}) without a reply") from None
+        except (EOFError, OSError):
+            raise self._died() from None
         if kind == "error":
             raise CollectorError("the collector process failed:\n" + payload)
-        assert kind == expected, (kind, expected)
+        if kind != expected:
+            raise CollectorError(f"the collector process answered {kind!r} where {expected!r} was due")
         return payload
 
     def start(self, weights: dict, steps: int) -> None:
-        self.conn.send((weights, steps))
+        try:
+            self.conn.send((weights, steps))
+        except (BrokenPipeError, OSError):
+            raise self._died() from None
+        self.in_flight = True
 
     def finish(self) -> Round:
+        self.in_flight = False
         return self._receive("round")
 
     def close(self) -> None:
-        try:
-            self.conn.send(None)
-        except (BrokenPipeError, OSError):
-            pass
+        if self.in_flight:
+            # A round nobody will read: closing our end makes the child's send fail, so it exits
+            # now instead of blocking on a full pipe.
+            self.conn.close()
+        else:
+            try:
+                self.conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
         self.proc.join(timeout=30)
         if self.proc.is_alive():
             self.proc.terminate()

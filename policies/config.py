@@ -46,7 +46,7 @@ class TrainConfig:
     grad_clip: float = 10.0
     actor_average: float = 0.999  #: Polyak factor of the averaged actor that snapshots also keep (0: none)
     torch_threads: int = 1  #: 1: the collector steps the environments on the other core; OpenMP spin-waits when oversubscribed
-    parallel_collection: bool = True  #: step the environments in a second process while this one updates (policies.collector); False: in turn, in this process, with the same results
+    parallel_collection: bool = True  #: step the environments in a second process while this one updates (policies.collector); False: in turn, in this process; the same run bit for bit over the same rounds (a --minutes budget fits more rounds in with the process)
     collect_steps: int = 20  #: env steps per collection round: the acting actor lags the learner by at most collect_steps * updates_per_step updates
 
     checkpoint_minutes: float = 1.5  #: often: the best policy can come early (selection picks among snapshots)

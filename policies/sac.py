@@ -129,4 +129,7 @@ class SAC:
         self.opt_actor.load_state_dict(d["opt_actor"])
         self.opt_critic.load_state_dict(d["opt_critic"])
         self.opt_alpha.load_state_dict(d["opt_alpha"])
+        for opt in (self.opt_actor, self.opt_critic):
+            for group in opt.param_groups:  # a state saved before fused Adam would switch it off
+                group.update(fused=True, foreach=None)
         self.updates = int(d["updates"])

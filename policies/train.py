@@ -56,9 +56,11 @@ def training_world(cfg: TrainConfig, cache: Path | None = None, progress: bool =
         compiled = list(tqdm(pool.map(compile_layout, layouts), total=len(layouts), desc="compiling",
                              disable=not progress))
     world = World.from_compiled(compiled)
-    if cache is not None:
-        with cache.open("wb") as f:
+    if cache is not None:  # whole or not at all: a run killed while writing leaves no half a pool
+        partial = cache.with_name(cache.name + ".partial")
+        with partial.open("wb") as f:
             pickle.dump({"key": key, "world": world}, f)
+        os.replace(partial, cache)
     return world
 
 
@@ -113,11 +115,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
 
     run_seed = cfg.seed + 7 * counters["episodes"] + 1  # a resumed run sees fresh episodes
     warmup = cfg.warmup_steps if not resumed and counters["env_steps"] < cfg.warmup_steps else 0
-    pool_cache = out / "layout_pool.pkl"
-    if cfg.parallel_collection:
-        collector = ProcessCollector(cfg, pool_cache, run_seed, warmup, progress)
-    else:
-        collector = InlineCollector(cfg, training_world(cfg, cache=pool_cache, progress=progress), run_seed, warmup)
+    if cfg.collect_steps < 1:
+        raise ValueError(f"collect_steps must be >= 1, got {cfg.collect_steps}")
     rng = np.random.default_rng(run_seed)
     S = cfg.n_envs * cfg.n_agents
     seq_len = cfg.burn_in + cfg.train_len
@@ -164,6 +163,12 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
     first_update_after = warmup if warmup else seq_len + 1
     steps_this_run = 0
     rounds_done = 0
+    pool_cache = out / "layout_pool.pkl"
+    if cfg.parallel_collection:
+        collector = ProcessCollector(cfg, pool_cache, run_seed, warmup, progress)
+    else:
+        collector = InlineCollector(cfg, training_world(cfg, cache=pool_cache, progress=progress), run_seed, warmup)
+    start = checkpoint.mark = last_ckpt = window["t"] = time.perf_counter()  # building the pool is not training
     try:
         while True:
             now = time.perf_counter()
@@ -210,6 +215,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
             if now - last_ckpt >= cfg.checkpoint_minutes * 60.0:
                 checkpoint()
                 last_ckpt = now
+        for _ in range(owed):  # what the last round earned: spent, so a stop and resume loses none
+            last_losses = sac.update(*replay.sample(rng, cfg.batch_sequences, seq_len))
+            counters["updates"] += 1
     finally:
         collector.close()
     checkpoint()

@@ -233,6 +233,8 @@ def controller_identity(controller, checkpoint: Path | None = None, sha256: str 
 
     if checkpoint is None:
         return {"kind": "scripted", "simulator": source_digest()}
+    if not sha256:
+        raise ValueError("a policy's identity needs its checkpoint's SHA-256")
     return {"kind": "policy", "checkpoint": Path(checkpoint).name, "sha256": sha256, "name": controller.name,
             "simulator": source_digest()}
 

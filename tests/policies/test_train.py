@@ -93,7 +93,8 @@ def test_the_collector_process_gives_the_same_run_as_collecting_in_turn(tmp_path
                              for r in csv.DictReader((out / "metrics.csv").open())]
     inline, process = states[False], states[True]
     assert inline["counters"]["env_steps"] == process["counters"]["env_steps"] == 60  # 12 rounds of 5 steps
-    assert inline["counters"]["updates"] == process["counters"]["updates"] > 0
+    # one update per step after the 8 warm-up steps (steps 9-60), the last round's spent at the end
+    assert inline["counters"]["updates"] == process["counters"]["updates"] == 60 - 8
     assert inline["counters"]["episodes"] == process["counters"]["episodes"] == 2 * (60 // 12)
     for net in ("actor", "q1", "q2", "actor_avg"):
         for name, value in inline["sac"][net].items():
@@ -109,3 +110,18 @@ def test_a_failing_collector_process_reports_its_error(tmp_path):
     cfg = TrainConfig(**{**TINY, "fixed_params": "no_such_baseline"})
     with pytest.raises(CollectorError, match="no_such_baseline"):
         ProcessCollector(cfg, tmp_path / "pool.pkl", run_seed=1, warmup_steps=0, progress=False)
+    (tmp_path / "empty.pkl").write_bytes(b"")  # a cut-off pool cache: pickle raises EOFError, which is no hang-up
+    with pytest.raises(CollectorError, match="EOFError"):
+        ProcessCollector(TrainConfig(**TINY), tmp_path / "empty.pkl", run_seed=1, warmup_steps=0, progress=False)
+
+
+def test_closing_with_a_round_in_flight_ends_the_collector_at_once(tmp_path):
+    from policies.collector import ProcessCollector
+    from policies.networks import Actor
+    from policies.train import actor_weights
+
+    cfg = TrainConfig(**TINY)
+    collector = ProcessCollector(cfg, tmp_path / "pool.pkl", run_seed=1, warmup_steps=0, progress=False)
+    collector.start(actor_weights(Actor(cfg.net)), 3000)  # a round far larger than the pipe holds
+    collector.close()
+    assert collector.proc.exitcode == 0  # it stopped by itself, not by terminate() after the timeout
