@@ -130,10 +130,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
     last_losses: dict[str, float] = {}
     last_episode: dict[str, float] = {}
     budget = minutes * 60.0
-    start = time.perf_counter()
-    last_ckpt = start
     update_credit, owed = 0.0, 0
-    window = {"t": start, "updates": 0, "steps": 0}
     rates = {"updates_per_s": 0.0, "env_steps_per_s": 0.0}
     bar = tqdm(total=int(budget), unit="s", desc="train", disable=not progress,
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt}s {postfix}")
@@ -157,7 +154,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
         mf.flush()
         _learning_curve(metrics_path, out / "learning_curve.png")
 
-    checkpoint.mark = start
+    def spend(n: int) -> None:
+        nonlocal last_losses
+        for _ in range(n):
+            last_losses = sac.update(*replay.sample(rng, cfg.batch_sequences, seq_len))
+            counters["updates"] += 1
+            window["updates"] += 1
+
     # Learning starts once the replay holds whole sequences (and, in a fresh run, after the
     # random-action warm-up).
     first_update_after = warmup if warmup else seq_len + 1
@@ -168,17 +171,15 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
         collector = ProcessCollector(cfg, pool_cache, run_seed, warmup, progress)
     else:
         collector = InlineCollector(cfg, training_world(cfg, cache=pool_cache, progress=progress), run_seed, warmup)
-    start = checkpoint.mark = last_ckpt = window["t"] = time.perf_counter()  # building the pool is not training
+    start = checkpoint.mark = last_ckpt = time.perf_counter()  # building the pool is not training
+    window = {"t": start, "updates": 0, "steps": 0}
     try:
         while True:
             now = time.perf_counter()
             if now - start >= budget or (rounds is not None and rounds_done >= rounds):
                 break
             collector.start(actor_weights(sac.actor), cfg.collect_steps)
-            for _ in range(owed):  # what the last round earned, while this one is collected
-                last_losses = sac.update(*replay.sample(rng, cfg.batch_sequences, seq_len))
-                counters["updates"] += 1
-                window["updates"] += 1
+            spend(owed)  # what the last round earned, while this one is collected
             data = collector.finish()
             rounds_done += 1
             ends = {e["step"]: e for e in data.episode_ends}
@@ -215,9 +216,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
             if now - last_ckpt >= cfg.checkpoint_minutes * 60.0:
                 checkpoint()
                 last_ckpt = now
-        for _ in range(owed):  # what the last round earned: spent, so a stop and resume loses none
-            last_losses = sac.update(*replay.sample(rng, cfg.batch_sequences, seq_len))
-            counters["updates"] += 1
+        spend(owed)  # what the last round earned: spent, so a stop and resume loses none
     finally:
         collector.close()
     checkpoint()
