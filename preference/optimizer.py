@@ -35,7 +35,7 @@ from sim import params as navparams
 from .acquisition import score_ucb
 from .errors import ConfigError, InvalidPreferenceError, NotReadyError, StateError
 from .model import UtilityNet
-from .selection import make_queries, top_indices
+from .selection import PAIRINGS, make_queries, top_indices
 from .validation import check_params
 
 _STATE_VERSION = 1
@@ -72,6 +72,10 @@ class PreferenceConfig:
     """Adam moment decay rates (the usual defaults)."""
     adam_eps: float = 1e-8
     """Adam denominator guard."""
+    pairing: str = "independent"
+    """How the N_query queries draw their sides (ours; the paper says only "uniformly"):
+    ``"independent"`` per query, or ``"stratified"``, each side dealt from a shuffle of its
+    set so that every member of W_mean and W_UCB is shown (:mod:`preference.selection`)."""
 
     def __post_init__(self):
         for name in ("n_query", "n_top", "n_update", "n_sample", "n_forward", "n_iterations"):
@@ -92,6 +96,8 @@ class PreferenceConfig:
         for name in ("prior_sigma", "init_sigma", "lr", "adam_eps"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if self.pairing not in PAIRINGS:
+            raise ConfigError(f"pairing must be one of {', '.join(PAIRINGS)}, got {self.pairing!r}")
         if not all(0.0 <= b < 1.0 for b in self.betas) or len(self.betas) != 2:
             raise ConfigError(f"betas must be two numbers in [0, 1), got {self.betas}")
 
@@ -247,7 +253,7 @@ class PreferenceOptimizer:
         self._d_params = np.concatenate([self._d_params, w_new])
         mu, _, ucb = score_ucb(self.model, self._d_params, c.n_forward, self._posterior_seed)
         pairs = make_queries(self._d_params, mu, ucb, n_query=c.n_query, n_top=c.n_top,
-                             rng=self._rng)
+                             rng=self._rng, pairing=c.pairing)
         queries = np.stack([self._d_params[list(p)] for p in pairs])
         self._now = _Iteration(mu=mu, ucb=ucb, queries=queries)
 

@@ -45,6 +45,7 @@ SETTINGS = {
     "prior_sigma=3": {"prior_sigma": 3.0},
     "hidden=16": {"hidden": (16,)},
     "lr=1e-3": {"lr": 1e-3},
+    "pairing=stratified": {"pairing": "stratified"},
 }
 
 

@@ -46,3 +46,52 @@ def test_duplicate_values_count_as_the_same_parameter():
     with pytest.raises(errors.NotReadyError):
         make_queries(np.zeros((2, 7)), np.zeros(2), np.zeros(2), n_query=1, n_top=2,
                      rng=np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("overlap", [0, 4, 10])
+def test_stratified_shows_every_member_of_both_sets_once(overlap):
+    # 20 distinct w; W_mean = rows 0-9 by mu, W_UCB = rows (10 - overlap) .. (19 - overlap) by UCB
+    points = np.arange(20 * 7, dtype=float).reshape(20, 7)
+    mu = -np.arange(20.0)
+    ucb = -np.abs(np.arange(20.0) - (10 - overlap) - 4.5)
+    w_mean, w_ucb = set(range(10)), set(range(10 - overlap, 20 - overlap))
+    for seed in range(20):
+        queries = make_queries(points, mu, ucb, n_query=10, n_top=10, rng=np.random.default_rng(seed),
+                               pairing="stratified")
+        first, second = [q[0] for q in queries], [q[1] for q in queries]
+        assert sorted(first) == sorted(w_mean)
+        assert sorted(second) == sorted(w_ucb)
+        assert all(a != b for a, b in queries)
+
+
+def test_stratified_sides_are_uniform_over_their_sets():
+    points = np.arange(6 * 7, dtype=float).reshape(6, 7)
+    mu = np.array([5.0, 4.0, 3.0, 0.0, 0.0, 0.0])
+    ucb = np.array([0.0, 9.0, 8.0, 7.0, 0.0, 0.0])  # W_mean {0,1,2}, W_UCB {1,2,3}
+    rng = np.random.default_rng(3)
+    queries = [q for _ in range(1000)
+               for q in make_queries(points, mu, ucb, n_query=3, n_top=3, rng=rng, pairing="stratified")]
+    assert all(a != b for a, b in queries)
+    for side, members in ((0, (0, 1, 2)), (1, (1, 2, 3))):
+        counts = np.bincount([q[side] for q in queries], minlength=6)[list(members)]
+        assert counts.sum() == 3000 and counts.min() > 900  # 1000 each, exactly, when dealt
+    pairs = {q for q in queries}
+    assert pairs >= {(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 1), (2, 3)}
+
+
+def test_stratified_falls_back_when_no_swap_is_left():
+    points = np.arange(4 * 7, dtype=float).reshape(4, 7)
+    mu = np.array([5.0, 1.0, 2.0, 0.0])
+    ucb = np.array([9.0, 1.0, 3.0, 2.0])  # w0 tops both sets of one: every deal is (0, 0)
+    queries = make_queries(points, mu, ucb, n_query=3, n_top=1, rng=np.random.default_rng(0),
+                           pairing="stratified")
+    assert queries == [(0, 2)] * 3
+
+
+def test_unknown_pairing_is_refused():
+    with pytest.raises(ValueError, match="pairing"):
+        make_queries(np.eye(7)[:3], np.zeros(3), np.zeros(3), n_query=2, n_top=2,
+                     rng=np.random.default_rng(0), pairing="greedy")
+    from preference import PreferenceConfig
+    with pytest.raises(errors.ConfigError, match="pairing"):
+        PreferenceConfig(pairing="greedy")
