@@ -57,6 +57,46 @@ class TrainConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def with_overrides(self, items: list[str]) -> "TrainConfig":
+        """This config with ``KEY=VALUE`` overrides of its numeric and boolean fields applied
+        (``net.KEY`` for a layer size), each value read as that field's type; ``seed``,
+        ``n_envs`` and ``layout_growth`` are left to their own CLI options.
+
+        Raises:
+            ValueError: an unknown or non-overridable key, a malformed item, or a value that is
+                not of the field's type (the message names the item).
+        """
+        d = self.to_dict()
+        own_option = {"seed", "n_envs", "layout_growth"}  # `prefnav train` has checked options for these
+        for item in items:
+            key, sep, text = item.partition("=")
+            key, text = key.strip(), text.strip()
+            if not sep or not key or not text:
+                raise ValueError(f"{item!r} is not KEY=VALUE")
+            *parent, name = key.split(".")
+            if parent not in ([], ["net"]):
+                raise ValueError(f"unknown config key {key!r}")
+            table = d["net"] if parent else d
+            if (name not in table or isinstance(table[name], (dict, str)) or table[name] is None
+                    or (not parent and name in own_option)):
+                settable = [k for k, v in d.items() if isinstance(v, (int, float)) and k not in own_option]
+                settable += [f"net.{k}" for k in d["net"]]
+                raise ValueError(f"unknown config key {key!r}; numeric and boolean keys: {', '.join(settable)}")
+            kind = type(table[name])
+            try:
+                if kind is bool:
+                    if text.lower() not in ("true", "false", "1", "0"):
+                        raise ValueError
+                    value = text.lower() in ("true", "1")
+                else:
+                    value = kind(text)
+                    if kind is float and value != value:
+                        raise ValueError
+            except ValueError:
+                raise ValueError(f"{key}: {text!r} is not a valid {kind.__name__}") from None
+            table[name] = value
+        return TrainConfig.from_dict(d)
+
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
         d = dict(d)

@@ -21,6 +21,10 @@ def train(
     layout_growth: Optional[float] = typer.Option(None, "--layout-growth",
                                                   help="Raise the upper ends of the training maze and room sizes by this factor, 1 to 2 "
                                                        "(default from the config; a resumed run keeps its own)."),
+    overrides: Optional[list[str]] = typer.Option(None, "--set", metavar="KEY=VALUE",
+                                                  help="Override a numeric or boolean field of policies.config.TrainConfig "
+                                                       "(net.KEY for a layer size), e.g. --set target_entropy=0; repeatable. "
+                                                       "A resumed run keeps its own config."),
 ):
     """Train the adaptable SAC+GRU policy (Algorithm 1), or a fixed-w one with --fixed."""
     from policies.config import TrainConfig
@@ -35,6 +39,13 @@ def train(
     if resume and not (out / "train_state.pt").is_file():
         raise typer.BadParameter(f"nothing to resume: {out / 'train_state.pt'} does not exist", param_hint="--resume")
     cfg = TrainConfig(seed=seed, fixed_params=fixed)
+    if overrides:
+        if resume:
+            raise typer.BadParameter("a resumed run keeps the config it started with", param_hint="--set")
+        try:
+            cfg = cfg.with_overrides(overrides)
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--set") from None
     if n_envs is not None:
         cfg.n_envs = n_envs
     if layout_growth is not None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 
 import numpy as np
+import pytest
 import torch
 
 from policies.config import NetConfig, TrainConfig
@@ -125,3 +126,35 @@ def test_closing_with_a_round_in_flight_ends_the_collector_at_once(tmp_path):
     collector.start(actor_weights(Actor(cfg.net)), 3000)  # a round far larger than the pipe holds
     collector.close()
     assert collector.proc.exitcode == 0  # it stopped by itself, not by terminate() after the timeout
+
+
+def test_config_overrides_are_typed_and_checked():
+    cfg = TrainConfig().with_overrides(["target_entropy=0", "min_alpha=0.03", "batch_sequences=16",
+                                        "parallel_collection=false", "net.gru_hidden=32"])
+    assert (cfg.target_entropy, cfg.min_alpha, cfg.batch_sequences, cfg.parallel_collection, cfg.net.gru_hidden) \
+        == (0.0, 0.03, 16, False, 32)
+    assert isinstance(cfg.target_entropy, float) and isinstance(cfg.batch_sequences, int)
+    assert TrainConfig().target_entropy == -2.0  # the default itself is untouched
+    for item, message in (("bogus=1", "unknown config key 'bogus'"), ("net=1", "unknown config key 'net'"),
+                          ("fixed_params=mid_mid", "unknown config key"), ("net.bogus=3", "unknown config key"),
+                          ("layout_growth=5", "unknown config key 'layout_growth'"),
+                          ("batch_sequences=1.5", "not a valid int"), ("min_alpha=nan", "not a valid float"),
+                          ("parallel_collection=yes", "not a valid bool"), ("min_alpha", "is not KEY=VALUE")):
+        with pytest.raises(ValueError, match=message):
+            TrainConfig().with_overrides([item])
+
+
+def test_cli_set_refuses_bad_items_and_resumed_runs_before_training(tmp_path):
+    from typer.testing import CliRunner
+
+    from prefnav_cli.main import app
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "train_state.pt").write_bytes(b"")  # never read: each call is refused first
+    for args, message in ((["--set", "bogus=1"], "unknown config key 'bogus'"),
+                          (["--set", "min_alpha=x"], "not a valid float"),
+                          (["--resume", "--set", "min_alpha=0.03"], "keeps the config it started with")):
+        res = CliRunner().invoke(app, ["train", "--out", str(out), *args], env={"COLUMNS": "250"})
+        assert res.exit_code == 2 and "--set" in res.output and message in res.output, (args, res.output)
+    assert sorted(p.name for p in out.iterdir()) == ["train_state.pt"]
