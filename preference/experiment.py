@@ -291,7 +291,11 @@ def cell_is_current(path: Path, model: dict | None = None) -> bool:
 def alg2_cell_is_current(cell: dict, model: dict | None = None) -> bool:
     """An Algorithm 2 cell of this code (it keeps ``final_candidates``), and of the net
     settings ``model`` when given."""
-    return "final_candidates" in cell and (model is None or cell.get("model") == model)
+    if "final_candidates" not in cell:
+        return False
+    # Cells from before PreferenceConfig.pairing existed drew their queries independently.
+    stored = {"pairing": "independent", **cell["model"]} if isinstance(cell.get("model"), dict) else None
+    return model is None or stored == model
 
 
 def pending(out_dir, metrics, envs, trials: int, methods, model: dict | None = None) -> list[tuple[str, int, str, str]]:

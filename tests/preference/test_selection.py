@@ -95,3 +95,15 @@ def test_unknown_pairing_is_refused():
     from preference import PreferenceConfig
     with pytest.raises(errors.ConfigError, match="pairing"):
         PreferenceConfig(pairing="greedy")
+
+
+def test_cells_from_before_the_pairing_field_still_count_as_independent():
+    from preference import PreferenceConfig
+    from preference.experiment import alg2_cell_is_current
+
+    now = PreferenceConfig().to_dict()
+    before = {k: v for k, v in now.items() if k != "pairing"}
+    cell = {"final_candidates": [], "model": before}
+    assert alg2_cell_is_current(cell, now)
+    assert not alg2_cell_is_current(cell, PreferenceConfig(pairing="stratified").to_dict())
+    assert not alg2_cell_is_current({"final_candidates": [], "model": {**before, "lr": 1.0}}, now)
