@@ -52,6 +52,8 @@ RULES = ["_ttc_agents", "_ttc_agent_points", "_sweep_touches_static"]
 seen: dict = {}
 by_cause = all(hasattr(NavEnv, r) for r in RULES)
 if by_cause:
+    from sim.env import STOP_TTC
+
     for name in RULES:
         def recorded(self, *a, _orig=getattr(NavEnv, name), _name=name, **k):
             seen[_name] = out = _orig(self, *a, **k)
@@ -79,8 +81,8 @@ for path in args.policy:
         total["return"] += res.reward.sum()
         total["social_steps"] += (res.parts["social"] != 0).sum()
         if by_cause:
-            a = seen["_ttc_agents"] < 1.0
-            b = (seen["_ttc_agent_points"] < 1.0) & ~a
+            a = seen["_ttc_agents"] < STOP_TTC
+            b = (seen["_ttc_agent_points"] < STOP_TTC) & ~a
             c = seen["_sweep_touches_static"] & ~a & ~b
             total["stops_agent_ttc"] += (a & stop).sum()
             total["stops_agent_points"] += (b & stop).sum()
