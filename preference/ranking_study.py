@@ -46,6 +46,7 @@ SETTINGS = {
     "hidden=16": {"hidden": (16,)},
     "lr=1e-3": {"lr": 1e-3},
     "pairing=stratified": {"pairing": "stratified"},
+    "hidden=16+lr=1e-3": {"hidden": (16,), "lr": 1e-3},
 }
 
 
