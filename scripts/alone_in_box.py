@@ -31,16 +31,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from policies.evaluate import EVAL_SEED, alone_params  # noqa: E402
 from policies.policy import load_policy  # noqa: E402
 from sim.bank import World  # noqa: E402
-from sim.layout import Layout, box_walls  # noqa: E402
+from sim.layout import Layout, _segs, box_walls  # noqa: E402
 from sim.rollout import rollout  # noqa: E402
 from sim.trajectory import summary  # noqa: E402
-import numpy as np  # noqa: E402
 
 policy = load_policy(args.policy)
 labels, W = alone_params()
 for side in sides:
-    walls = np.array(box_walls(0, 0, side, side), dtype=np.float64).reshape(-1, 4)
-    world = World.build(Layout("room", 0, (0.0, 0.0, side, side), walls))
+    # not a named layout: make_layout("box", ...) fails rather than rebuilding some other room
+    world = World.build(Layout("box", 0, (0.0, 0.0, side, side), _segs(box_walls(0, 0, side, side))))
     trajs = rollout(world, policy, W, n_agents=1, steps=args.steps, seed=EVAL_SEED)
     for label, traj in zip(labels, trajs):
         s = summary(traj)
