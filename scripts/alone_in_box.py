@@ -26,6 +26,8 @@ except ValueError:
     ap.error(f"--sides {args.sides!r}: expected comma-separated numbers")
 if any(not 4.0 <= s <= 40.0 for s in sides):
     ap.error(f"--sides {args.sides!r}: each side must be within [4, 40] m")
+if args.steps < 1:
+    ap.error(f"--steps {args.steps}: must be at least 1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from policies.evaluate import EVAL_SEED, alone_params  # noqa: E402

@@ -29,3 +29,10 @@ def test_bad_sides_are_refused_with_the_option_named():
         out = _run("--sides", bad)
         assert out.returncode == 2
         assert "--sides" in out.stderr
+
+
+def test_bad_steps_are_refused_with_the_option_named():
+    for bad in ("0", "-5"):
+        out = _run("--sides", "8", "--steps", bad)
+        assert out.returncode == 2
+        assert "--steps" in out.stderr
