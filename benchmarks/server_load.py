@@ -3,7 +3,8 @@
 Starts a real uvicorn server on a fresh SQLite file (loopback), then
 1. 50 participants, 4 pairs each (short trajectories so rendering is quick), voting from 50
    threads: p50/p99 of POST /api/me/votes, once as a burst (all at the same instant, back to
-   back: the worst case) and once paced (random pauses of up to ``--think`` s between votes);
+   back: the worst case) and once paced (random pauses of up to ``--think`` s between votes),
+   each the median over ``--latency-repeats`` fresh studies (one run's p99 is its 2nd-worst vote);
 2. a paper-sized study (5 participants x 2 pairs, N_update 10,000, N_sample 3,500,
    N_forward 50, 10 agents, 500 steps, the shipped policy if present): time from the last
    vote of iteration 1 to iteration 2's 10 pairs being ready (auto-advance), median of repeats.
@@ -22,6 +23,7 @@ import tempfile
 import threading
 import time
 import uuid
+from importlib.util import find_spec
 from pathlib import Path
 
 import httpx
@@ -38,13 +40,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(data_dir: Path, controller: str) -> tuple[subprocess.Popen, str]:
+def start_server(data_dir: Path, controller: str, http: str = "auto", loop: str = "auto") -> tuple[subprocess.Popen, str]:
     port = _free_port()
     env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
            "PREFNAV_CONTROLLER": controller, "PREFNAV_WORKER_POLL_S": "0.1",
            "PREFNAV_VISER_PORT": str(_free_port())}
     proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--port", str(port),
-                             "--log-level", "warning"], env=env, cwd=ROOT)
+                             "--log-level", "warning", "--http", http, "--loop", loop], env=env, cwd=ROOT)
     url = f"http://127.0.0.1:{port}"
     for _ in range(300):
         try:
@@ -148,20 +150,29 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--participants", type=int, default=50)
     ap.add_argument("--pairs", type=int, default=4)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=3, help="iteration-turnaround studies (median)")
+    ap.add_argument("--latency-repeats", type=int, default=3, help="vote-latency runs per load (median of each figure)")
     ap.add_argument("--think", type=float, default=2.0, help="longest pause between a participant's votes (paced load)")
     ap.add_argument("--skip-turnaround", action="store_true")
+    ap.add_argument("--http", default="auto", help="uvicorn's HTTP implementation (auto: httptools when installed)")
+    ap.add_argument("--loop", default="auto", help="uvicorn's event loop (auto: uvloop when installed)")
     ap.add_argument("--controller", default=None, help="policy or scripted (default: policy if the checkpoint exists)")
     args = ap.parse_args()
+    for name in ("repeats", "latency_repeats", "participants", "pairs"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name.replace('_', '-')} must be at least 1")
     from policies.policy import DEFAULT_CHECKPOINT
 
     controller = args.controller or ("policy" if DEFAULT_CHECKPOINT.is_file() else "scripted")
     out = []
     with tempfile.TemporaryDirectory() as tmp:
-        proc, url = start_server(Path(tmp), controller)
+        proc, url = start_server(Path(tmp), controller, args.http, args.loop)
         try:
             for think in (0.0, args.think):
-                out.append(vote_latency(url, args.participants, args.pairs, think))
+                runs = [vote_latency(url, args.participants, args.pairs, think) for _ in range(args.latency_repeats)]
+                out.append({**runs[0], "repeats": len(runs),
+                            **{k: round(float(np.median([r[k] for r in runs])), 2) for k in ("p50_ms", "p99_ms", "max_ms")},
+                            "p99_ms_each": [r["p99_ms"] for r in runs]})
                 print(json.dumps(out[-1]), flush=True)
             if not args.skip_turnaround:
                 out.append(turnaround(url, controller, args.repeats))
@@ -172,6 +183,11 @@ def main() -> None:
     load = os.getloadavg()[0]
     res = ROOT / "benchmarks" / "results" / "server_load.jsonl"
     res.parent.mkdir(parents=True, exist_ok=True)
+    # What "auto" resolved to: uvicorn takes httptools and uvloop when they are installed.
+    http = args.http if args.http != "auto" else ("httptools" if find_spec("httptools") else "h11")
+    loop = args.loop if args.loop != "auto" else ("uvloop" if find_spec("uvloop") else "asyncio")
+    for o in out:
+        o["http"], o["loop"] = http, loop
     measured = {o["benchmark"] for o in out}
     kept = [line for line in (res.read_text().splitlines() if res.is_file() else [])
             if line.strip() and json.loads(line)["benchmark"] not in measured]  # e.g. --skip-turnaround

@@ -178,22 +178,22 @@ def _side(session: Session, traj_id: int) -> dict:
 
 
 def next_payload(session: Session, read: Session, participant: Participant) -> dict:
-    """The next pair: chosen (and marked shown) in the write ``session``, which is committed
-    at once; the trajectories are then decoded from the ``read`` session, outside the lock."""
-    nxt = svc.next_for(session, participant)
-    watch = bool(svc.get_study(session, participant.study_id).settings.get("watch_to_vote", True))
-    session.commit()
+    """The next pair, found and decoded in the ``read`` session; the write ``session`` only
+    stamps a pair's first showing, so the write lock is held for one UPDATE."""
+    # The read snapshot dates from the token check: rows committed since (a round the worker
+    # just rendered and the experimenter opened) are not in it. A fresh one sees them.
+    read.rollback()
+    nxt = svc.next_for(read, participant)
     if nxt["status"] != "pair":
         return {"status": nxt["status"], "message": nxt["message"]}
     q = nxt["query"]
+    if q.shown_at is None:
+        svc.mark_shown(session, q.id)
+        session.commit()
     a, b = svc.sides(q)
-    # The read session's snapshot dates from the token check, before the write session above:
-    # rows committed in between (a validation round's trajectories, by the worker) are not in
-    # it. Ending it makes the reads below see everything the write session saw.
-    read.rollback()
     return {"status": "pair", "query_id": q.id, "kind": q.kind, "iteration": q.iteration,
             "pair_number": nxt["pair_number"], "pairs_this_round": nxt["pairs_this_round"],
-            "watch_to_vote": watch, "A": _side(read, a), "B": _side(read, b)}
+            "watch_to_vote": nxt["watch_to_vote"], "A": _side(read, a), "B": _side(read, b)}
 
 
 @router.get("/me/next", response_model=NextOut, tags=["participant"])

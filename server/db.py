@@ -78,7 +78,11 @@ def make_engine(url: str, immediate: bool = True) -> Engine:
 
 
 class Database:
-    """Write sessions (SQLite: BEGIN IMMEDIATE) and read-only sessions (never block writers)."""
+    """Write sessions (SQLite: BEGIN IMMEDIATE) and read-only sessions (never block writers).
+
+    Every write transaction of the process queues on one lock, votes among them, so whatever
+    only reads (a participant's poll, the worker looking for jobs, loading an optimizer state)
+    takes a read session, and slow work (decoding, encoding, training) stays outside writes."""
 
     def __init__(self, url: str):
         self.url = url
@@ -98,11 +102,11 @@ class Database:
 
     @contextmanager
     def read_session(self):
+        """Closing ends its transaction; what it loaded stays readable (detached, not expired)."""
         s: Session = self.read_sessions()
         try:
             yield s
         finally:
-            s.rollback()
             s.close()
 
     @contextmanager

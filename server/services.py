@@ -16,9 +16,9 @@ from datetime import datetime, timezone
 
 import numpy as np
 from scipy.stats import binomtest
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, selectinload
 
 from server.config import StudyDefaults
 from server.errors import Conflict, InvalidInput, NotFound
@@ -148,34 +148,46 @@ def participant_by_token(session: Session, token: str) -> Participant | None:
     return session.scalars(select(Participant).where(Participant.token_hash == hash_token(token))).first()
 
 
-def _open_queries(session: Session, study: Study):
-    """Queries participants may answer now."""
+def _open_round(study: Study) -> tuple[str, int] | None:
+    """``(kind, iteration)`` of the queries participants may answer now."""
     if study.state == "collecting":
-        return Query.kind == OPTIMIZE, Query.iteration == study.iteration
+        return OPTIMIZE, study.iteration
     if study.state == "validating":
-        return Query.kind == VALIDATION, Query.iteration == study.settings["iterations"] + 1
+        return VALIDATION, study.settings["iterations"] + 1
     return None
 
 
+def _open_queries(session: Session, study: Study):
+    """The SQL conditions of :func:`_open_round`."""
+    open_round = _open_round(study)
+    return None if open_round is None else (Query.kind == open_round[0], Query.iteration == open_round[1])
+
+
 def next_for(session: Session, participant: Participant) -> dict:
-    """The participant's next unanswered pair, or a waiting / done status."""
+    """The participant's next unanswered pair, or a waiting / done status. Reads only, so a
+    read session serves it (polls while waiting never queue on the write lock); a pair first
+    shown is then stamped by :func:`mark_shown` in a write session."""
     study = get_study(session, participant.study_id)  # this session's view, not the caller's
     if study.state == "done":
         return {"status": "done", "message": "Done, thank you! All judgements of this study are in."}
     cond = _open_queries(session, study)
     if cond is None:
         return {"status": "waiting", "message": "Waiting for the next round; this page updates by itself."}
-    mine = session.scalars(select(Query).where(Query.study_id == study.id, Query.participant_id == participant.id,
-                                               *cond).order_by(Query.index)).all()
+    # The votes come in one more SELECT, not one lazy load per query.
+    mine = session.scalars(select(Query).options(selectinload(Query.vote))
+                           .where(Query.study_id == study.id, Query.participant_id == participant.id, *cond)
+                           .order_by(Query.index)).all()
     pending = [q for q in mine if q.vote is None]
     if not pending:
         return {"status": "waiting", "message": "Thank you! Waiting for the others to finish this round."}
     q = pending[0]
-    if q.shown_at is None:
-        q.shown_at = utcnow()
-        session.flush()
     return {"status": "pair", "query": q, "pair_number": len(mine) - len(pending) + 1, "pairs_this_round": len(mine),
-            "kind": q.kind, "iteration": q.iteration}
+            "kind": q.kind, "iteration": q.iteration, "watch_to_vote": bool(study.settings.get("watch_to_vote", True))}
+
+
+def mark_shown(session: Session, query_id: int) -> None:
+    """Record when a query was first shown; a later showing keeps the first time."""
+    session.execute(update(Query).where(Query.id == query_id, Query.shown_at.is_(None)).values(shown_at=utcnow()))
 
 
 def sides(q: Query) -> tuple[int, int]:
@@ -188,9 +200,43 @@ def cast_vote(session: Session, participant: Participant, query_id: int, choice:
 
     The last vote of an iteration moves the study to training and queues the job in the same
     transaction, so an acknowledged vote and its consequence are committed together.
+
+    This runs under the write lock that every vote queues on, so the usual case is kept to
+    four statements: the unique constraints on (participant, request_id) and on the query
+    stand in for looking first. Only a refused insert (a replay, a contradiction) or a query
+    that is not open looks at what is stored, in :func:`_settle_vote`.
     """
     if choice not in ("A", "B"):
         raise InvalidInput("choice must be 'A' or 'B'", field="choice")
+    study = get_study(session, participant.study_id, lock=True)
+    q = session.get(Query, query_id)
+    if q is not None and q.participant_id == participant.id and (q.kind, q.iteration) == _open_round(study):
+        vote = Vote(query_id=q.id, participant_id=participant.id, choice=choice, request_id=request_id)
+        session.add(vote)
+        try:
+            session.flush()
+        except IntegrityError:
+            session.rollback()
+        else:
+            _close_round_if_answered(session, study)
+            return vote, False
+    return _settle_vote(session, participant, query_id, choice, request_id)
+
+
+def _close_round_if_answered(session: Session, study: Study) -> None:
+    remaining = session.scalar(select(func.count()).select_from(Query).outerjoin(Vote, Vote.query_id == Query.id)
+                               .where(Query.study_id == study.id, *_open_queries(session, study), Vote.id.is_(None)))
+    if remaining == 0:
+        if study.state == "collecting":
+            study.state = "training"
+            session.add(Job(study_id=study.id, kind="train", iteration=study.iteration))
+        else:
+            study.state = "done"
+        session.flush()
+
+
+def _settle_vote(session: Session, participant: Participant, query_id: int, choice: str, request_id: str) -> tuple[Vote, bool]:
+    """A vote that could not simply be inserted: the stored one if this is a replay, else why not."""
     existing = session.scalars(select(Vote).where(Vote.participant_id == participant.id,
                                                   Vote.request_id == request_id)).first()
     if existing is not None:
@@ -198,7 +244,7 @@ def cast_vote(session: Session, participant: Participant, query_id: int, choice:
             raise Conflict("this request_id was already used for a different vote",
                            query_id=existing.query_id, choice=existing.choice)
         return existing, True
-    study = get_study(session, participant.study_id, lock=True)
+    study = get_study(session, participant.study_id)
     q = session.get(Query, query_id)
     if q is None or q.participant_id != participant.id:
         raise NotFound(f"no query {query_id} assigned to you")
@@ -206,27 +252,9 @@ def cast_vote(session: Session, participant: Participant, query_id: int, choice:
         if q.vote.choice == choice:
             return q.vote, True
         raise Conflict(f"query {query_id} already has the vote {q.vote.choice}", choice=q.vote.choice)
-    cond = _open_queries(session, study)
-    is_open = cond is not None and session.scalar(select(func.count()).select_from(Query).where(Query.id == q.id, *cond))
-    if not is_open:
+    if (q.kind, q.iteration) != _open_round(study):
         raise _conflict(study, f"query {query_id} is not open for votes")
-    vote = Vote(query_id=q.id, participant_id=participant.id, choice=choice, request_id=request_id)
-    session.add(vote)
-    try:
-        session.flush()
-    except IntegrityError:
-        session.rollback()
-        raise Conflict("a concurrent vote on this query or with this request_id won; fetch it again") from None
-    remaining = session.scalar(select(func.count()).select_from(Query).outerjoin(Vote, Vote.query_id == Query.id)
-                               .where(Query.study_id == study.id, *cond, Vote.id.is_(None)))
-    if remaining == 0:
-        if study.state == "collecting":
-            study.state = "training"
-            session.add(Job(study_id=study.id, kind="train", iteration=study.iteration))
-        else:
-            study.state = "done"
-    session.flush()
-    return vote, False
+    raise Conflict("a concurrent vote on this query or with this request_id won; fetch it again")
 
 
 # ---------------------------------------------------------------- reading

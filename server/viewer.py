@@ -405,7 +405,7 @@ class StudyViewer:
                 sess.progress.step = sess.step
 
     def _participant_id(self, token: str) -> int | None:
-        with self.db.session() as s:
+        with self.db.read_session() as s:
             p = svc.participant_by_token(s, token)
             return None if p is None else p.id
 
@@ -475,7 +475,8 @@ class StudyViewer:
     def _load_next(self, sess: ClientSession) -> None:
         """Show the participant's next pair, or the waiting / done state (holding sess.lock)."""
         sess.last_poll = time.monotonic()
-        with self.db.session() as s:
+        # A read session: this runs on every poll of a waiting page, and votes need the write lock.
+        with self.db.read_session() as s:
             p = s.get(Participant, sess.participant_id)
             if p is None:
                 self._show_invalid(sess, "This link is no longer valid.")
@@ -491,6 +492,9 @@ class StudyViewer:
             q = nxt["query"]
             if sess.pair is not None and sess.pair.query_id == q.id and sess.mode == "pair":
                 return
+            if q.shown_at is None:
+                with self.db.session() as w:
+                    svc.mark_shown(w, q.id)
             a_id, b_id = svc.sides(q)
             sides = {"A": self._side(s, a_id), "B": self._side(s, b_id)}
             settings = p.study.settings
@@ -507,7 +511,7 @@ class StudyViewer:
         self._show_pair(sess, pair, progress)
 
     def _load_replay(self, sess: ClientSession) -> None:
-        with self.db.session() as s:
+        with self.db.read_session() as s:
             stored = svc.admin_token_hash(s, self.admin_token)
             if stored is None or not token_matches(sess.route.token, stored):
                 self._show_invalid(sess, "Replay needs the experimenter's token: open it from the dashboard.")

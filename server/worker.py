@@ -76,6 +76,10 @@ class Worker:
                 self.wake.clear()
 
     def _claim(self) -> Job | None:
+        # Most polls find nothing: look first without the write lock, which votes wait on.
+        with self.db.read_session() as r:
+            if r.scalar(select(Job.id).where(Job.status == "pending").limit(1)) is None:
+                return None
         with self.db.session() as s:
             job = s.scalars(select(Job).where(Job.status == "pending").order_by(Job.id)).first()
             if job is None:
@@ -125,7 +129,8 @@ class Worker:
             t1, t2 = renderer.render_pair(study.settings["layout"], w1, w2, int(study.settings["agents"]),
                                           int(study.settings["steps"]), seed)
             rows.append({"index": idx, "w1": [float(x) for x in w1], "w2": [float(x) for x in w2], "seed": seed,
-                         "first_is_a": bool(rng.random() < 0.5), "t1": t1, "t2": t2,
+                         # encoded here, not in the write transaction that stores them
+                         "first_is_a": bool(rng.random() < 0.5), "t1": t1.to_bytes(), "t2": t2.to_bytes(),
                          "participant_id": participants[idx % len(participants)].id,
                          "controller": renderer.kind})
             self._progress(job.id, 0.2 + 0.8 * (idx + 1) / len(pairs))
@@ -133,8 +138,8 @@ class Worker:
 
     def _store_queries(self, s, study_id: int, kind: str, iteration: int, rows: list[dict]) -> None:
         for r in rows:
-            t1 = Trajectory(study_id=study_id, w=r["w1"], env_seed=r["seed"], controller=r["controller"], data=r["t1"].to_bytes())
-            t2 = Trajectory(study_id=study_id, w=r["w2"], env_seed=r["seed"], controller=r["controller"], data=r["t2"].to_bytes())
+            t1 = Trajectory(study_id=study_id, w=r["w1"], env_seed=r["seed"], controller=r["controller"], data=r["t1"])
+            t2 = Trajectory(study_id=study_id, w=r["w2"], env_seed=r["seed"], controller=r["controller"], data=r["t2"])
             s.add_all([t1, t2])
             s.flush()
             s.add(Query(study_id=study_id, kind=kind, iteration=iteration, index=r["index"],
@@ -174,7 +179,7 @@ class Worker:
     def _train(self, job: Job) -> None:
         """Record iteration k's votes, advance (N_update steps), render iteration k+1."""
         k = job.iteration
-        with self.db.session() as s:
+        with self.db.read_session() as s:  # votes wait on the write lock; this only reads
             study = s.get(Study, job.study_id)
             opt, _ = load_optimizer(s, study, k)
             trained = opt is not None
@@ -197,7 +202,7 @@ class Worker:
         total = int(study.settings["iterations"])
         rows = []
         if k < total:
-            with self.db.session() as s:
+            with self.db.read_session() as s:
                 done_before = self._queries_exist(s, study.id, OPTIMIZE, k + 1)
             if not done_before:
                 rows = self._render_queries(job, study, OPTIMIZE, k + 1, opt.propose(), participants)
@@ -217,7 +222,7 @@ class Worker:
 
     def _validation(self, job: Job) -> None:
         """w_best against uniform w; w_best re-rendered with a fresh seed for every judgement."""
-        with self.db.session() as s:
+        with self.db.read_session() as s:
             study = s.get(Study, job.study_id)
             it = int(study.settings["iterations"]) + 1
             if self._queries_exist(s, study.id, VALIDATION, it):

@@ -15,6 +15,9 @@ import pytest
 
 ADMIN = "test-admin-token-0123456789abcdef"
 FAST_OPTIMIZER = {"n_update": 150, "n_sample": 200, "n_forward": 10}
+#: The smallest study the in-process tests render (scripted controller, 20 steps).
+TINY_STUDY = {"agents": 2, "steps": 20, "pairs_per_participant": 2, "iterations": 1,
+              "optimizer": {"n_update": 20, "n_sample": 50, "n_forward": 4}}
 
 
 def free_port() -> int:
@@ -88,6 +91,19 @@ class ServerProcess:
                 self.proc.wait(15)
             except subprocess.TimeoutExpired:
                 self.kill()
+
+
+@pytest.fixture
+def migrated_db(tmp_path):
+    """In process: a real SQLite file brought up by the real migrations."""
+    from server.db import Database
+    from server.migrate import upgrade
+
+    url = f"sqlite:///{tmp_path / 'prefnav.db'}"
+    upgrade(url)
+    d = Database(url)
+    yield d
+    d.dispose()
 
 
 @pytest.fixture

@@ -1,8 +1,9 @@
 """The participant's next pair is read from a session whose snapshot may predate the pair.
 
-``/api/me/next`` checks the token in a read-only session, then picks the pair in a write
-session. When the worker commits a round's trajectories in between (a validation round, say),
-the read session's SQLite WAL snapshot does not contain them. This reproduces that order of
+``/api/me/next`` checks the token in a read-only session, then picks and decodes the pair
+(stamping its first showing in a write session). When the worker commits a round's
+trajectories in between (a validation round, say), the read session's SQLite WAL snapshot
+does not contain them. This reproduces that order of
 events deterministically, in process, on a real SQLite file with the real migrations.
 """
 from __future__ import annotations
@@ -12,23 +13,16 @@ from sqlalchemy import func, select
 
 from server import services as svc
 from server.api import next_payload
-from server.db import Database
-from server.migrate import upgrade
 from server.models import Trajectory as TrajRow
 from server.render import Renderer
 from server.worker import Worker
+from tests.server.conftest import TINY_STUDY as TINY
 
-TINY = {"agents": 2, "steps": 20, "pairs_per_participant": 2, "iterations": 1,
-        "optimizer": {"n_update": 20, "n_sample": 50, "n_forward": 4}}
 
 
 @pytest.fixture
-def db(tmp_path):
-    url = f"sqlite:///{tmp_path / 'prefnav.db'}"
-    upgrade(url)
-    d = Database(url)
-    yield d
-    d.dispose()
+def db(migrated_db):
+    return migrated_db
 
 
 def test_next_pair_sees_trajectories_committed_after_the_token_check(db):

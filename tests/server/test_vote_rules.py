@@ -1,0 +1,110 @@
+"""What a vote does in every case: stored once, replayed, refused with the reason, never lost.
+
+In process, on a real SQLite file with the real migrations; the HTTP layer adds only the
+status codes (``tests/server/test_study_flow.py`` and the authorisation matrix cover those).
+"""
+from __future__ import annotations
+
+import pytest
+from sqlalchemy import func, select
+
+from server import services as svc
+from server.models import Query, Study, Vote
+from server.render import Renderer
+from server.worker import Worker
+from tests.server.conftest import TINY_STUDY as TINY
+
+
+
+@pytest.fixture
+def db(migrated_db):
+    return migrated_db
+
+
+@pytest.fixture
+def study(db):
+    """A rendered study of two participants, round 1 not started; their query ids in order."""
+    with db.session() as s:
+        study, tokens = svc.create_study(s, "votes", ["ann", "bob"], **TINY)
+        study_id = study.id
+    assert Worker(db, Renderer("scripted")).run_one()
+    tokens = dict(tokens)
+    queries = {}
+    with db.read_session() as r:
+        for name, tok in tokens.items():
+            me = svc.participant_by_token(r, tok)
+            queries[name] = r.scalars(select(Query.id).where(Query.participant_id == me.id).order_by(Query.index)).all()
+    return study_id, tokens, queries
+
+
+def vote(db, token, query_id, choice="A", request_id="r"):
+    with db.read_session() as read, db.session() as write:
+        me = svc.participant_by_token(read, token)
+        v, replayed = svc.cast_vote(write, me, query_id, choice, request_id)
+        return v.id, v.query_id, v.choice, replayed
+
+
+def n_votes(db) -> int:
+    with db.read_session() as r:
+        return r.scalar(select(func.count()).select_from(Vote))
+
+
+def state(db, study_id):
+    with db.read_session() as r:
+        return r.get(Study, study_id).state
+
+
+def start(db, study_id):
+    with db.session() as s:
+        svc.start_iteration(s, study_id)
+
+
+def test_a_vote_before_the_round_opens_is_refused_and_nothing_is_stored(db, study):
+    study_id, tok, qs = study
+    with pytest.raises(svc.Conflict, match="not open for votes") as err:
+        vote(db, tok["ann"], qs["ann"][0], request_id="early")
+    assert err.value.extra["state"] == "draft"
+    assert n_votes(db) == 0
+    start(db, study_id)
+    assert vote(db, tok["ann"], qs["ann"][0], request_id="early")[3] is False
+    assert n_votes(db) == 1
+
+
+def test_replays_and_contradictions(db, study):
+    study_id, tok, qs = study
+    start(db, study_id)
+    first = vote(db, tok["ann"], qs["ann"][0], "A", "r1")
+    assert first[3] is False
+    # The same request again, and the same choice under a new request id: the stored vote.
+    assert vote(db, tok["ann"], qs["ann"][0], "A", "r1") == (*first[:3], True)
+    assert vote(db, tok["ann"], qs["ann"][0], "A", "r2") == (*first[:3], True)
+    # The other choice on the same query: refused, the first stands.
+    with pytest.raises(svc.Conflict, match="already has the vote A"):
+        vote(db, tok["ann"], qs["ann"][0], "B", "r3")
+    # A request id reused for another query: refused, that query stays open.
+    with pytest.raises(svc.Conflict, match="already used for a different vote"):
+        vote(db, tok["ann"], qs["ann"][1], "B", "r1")
+    assert n_votes(db) == 1
+
+
+def test_another_participants_query_is_not_found(db, study):
+    study_id, tok, qs = study
+    start(db, study_id)
+    with pytest.raises(svc.NotFound):
+        vote(db, tok["ann"], qs["bob"][0])
+    with pytest.raises(svc.NotFound):
+        vote(db, tok["ann"], 10_000)
+    assert n_votes(db) == 0
+
+
+def test_the_last_vote_closes_the_round_and_its_retry_is_still_a_replay(db, study):
+    study_id, tok, qs = study
+    start(db, study_id)
+    order = [("ann", 0), ("bob", 0), ("ann", 1), ("bob", 1)]
+    for i, (name, k) in enumerate(order):
+        assert state(db, study_id) == "collecting"
+        last = vote(db, tok[name], qs[name][k], "B", f"v{i}")
+    assert state(db, study_id) == "training"  # the last vote queued the training job
+    # The client did not see the answer and retries: acknowledged, not refused.
+    assert vote(db, tok["bob"], qs["bob"][1], "B", "v3") == (*last[:3], True)
+    assert n_votes(db) == 4
