@@ -157,19 +157,25 @@ class Worker:
         """Iteration 1: a fresh optimizer (state 0 stored), its uniform queries rendered."""
         from preference import PreferenceOptimizer
 
-        with self.db.session() as s:
+        with self.db.read_session() as s:  # loading state 0 under the write lock would stall votes
             study = s.get(Study, job.study_id)
-            if self._queries_exist(s, study.id, OPTIMIZE, 1):
-                study.prepared = max(study.prepared, 1)
-                return
-            opt, _ = load_optimizer(s, study, 0)
+            done_before = self._queries_exist(s, study.id, OPTIMIZE, 1)
+            opt = None if done_before else load_optimizer(s, study, 0)[0]
             participants = self._participants(s, study.id)
-        if opt is None:
+        if done_before:
+            with self.db.session() as s:
+                st = s.get(Study, study.id)
+                st.prepared = max(st.prepared, 1)
+            return
+        stored = opt is not None  # by an attempt that stopped before storing the queries
+        if not stored:
             opt = PreferenceOptimizer(optimizer_config(study.settings, len(participants)), seed=int(study.settings.get("seed", 0)))
         rows = self._render_queries(job, study, OPTIMIZE, 1, opt.propose(), participants)
+        state0 = None if stored else _serialise(opt)  # after propose(), as it was stored before
         with self.db.session() as s:
-            if load_optimizer(s, study, 0)[0] is None:
-                s.add(OptimizerState(study_id=study.id, iteration=0, state=_serialise(opt), best_w=[], best_mu=None))
+            if state0 is not None and s.scalar(select(OptimizerState.id).where(
+                    OptimizerState.study_id == study.id, OptimizerState.iteration == 0)) is None:
+                s.add(OptimizerState(study_id=study.id, iteration=0, state=state0, best_w=[], best_mu=None))
             self._store_queries(s, study.id, OPTIMIZE, 1, rows)
             st = s.get(Study, study.id)
             st.prepared = 1

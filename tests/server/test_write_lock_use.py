@@ -11,7 +11,7 @@ from sqlalchemy import event, func, select
 
 from server import services as svc
 from server.api import next_payload
-from server.models import Query, Vote
+from server.models import OptimizerState, Query, Study
 from server.render import Renderer
 from server.worker import Worker
 from tests.server.conftest import TINY_STUDY as TINY
@@ -95,3 +95,27 @@ def test_an_idle_worker_poll_takes_no_write_lock(db, study):
     before = db.writes
     assert worker.run_one() is False  # nothing pending
     assert db.writes == before
+
+
+def test_jobs_load_optimizer_states_outside_write_transactions(db):
+    """Loading a state (torch.load; on a fresh process also torch's first import) took up to a
+    second; under the write lock every vote of every study waited for it."""
+    written = []
+    event.listen(db.engine, "before_cursor_execute",
+                 lambda _c, _cur, statement, *_a: written.append(" ".join(statement.split())))
+    with db.session() as s:
+        study, tokens = svc.create_study(s, "jobs", ["ann"], **TINY)
+        study_id = study.id
+    worker = Worker(db, Renderer("scripted"))
+    assert worker.run_one()  # prepare: stores state 0 and round 1
+    with db.session() as s:
+        svc.start_iteration(s, study_id)
+    for i in range(TINY["pairs_per_participant"]):
+        _vote(db, tokens[0][1], _next(db, tokens[0][1])["query_id"], f"v{i}")
+    assert worker.run_one()  # train: loads state 0, advances, stores state 1
+    with db.read_session() as r:
+        assert r.get(Study, study_id).state == "ready"
+        assert r.scalar(select(func.count()).select_from(OptimizerState)) == 2
+    assert any(w.startswith("INSERT INTO optimizer_state") for w in written)
+    # (checking that a state exists, by id, is cheap; reading the blob is what took the time)
+    assert not [w for w in written if w.startswith("SELECT") and "optimizer_state.state" in w]
