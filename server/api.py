@@ -181,7 +181,9 @@ def next_payload(session: Session, read: Session, participant: Participant) -> d
     """The next pair, found and decoded in the ``read`` session; the write ``session`` only
     stamps a pair's first showing, so the write lock is held for one UPDATE."""
     # The read snapshot dates from the token check: rows committed since (a round the worker
-    # just rendered and the experimenter opened) are not in it. A fresh one sees them.
+    # just rendered and the experimenter opened) are not in it. A fresh one sees them. The
+    # participant is set aside first, or the rollback would expire it and cost a reload.
+    read.expunge(participant)
     read.rollback()
     nxt = svc.next_for(read, participant)
     if nxt["status"] != "pair":

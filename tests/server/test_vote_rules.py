@@ -15,7 +15,6 @@ from server.worker import Worker
 from tests.server.conftest import TINY_STUDY as TINY
 
 
-
 @pytest.fixture
 def db(migrated_db):
     return migrated_db
