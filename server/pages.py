@@ -75,6 +75,12 @@ def root() -> RedirectResponse:
     return RedirectResponse("/dashboard")
 
 
+@router.get("/favicon.ico")
+def favicon() -> RedirectResponse:
+    # Pages link the SVG; this is for what asks the conventional path (the API docs, bookmarks).
+    return RedirectResponse("/static/favicon.svg", status_code=301)
+
+
 def mount_static(app: FastAPI) -> None:
     app.mount("/static", StaticFiles(directory=FRONTEND / "static"), name="static")
 

@@ -366,7 +366,10 @@ def summary(session: Session, study: Study) -> dict:
                for r in session.scalars(select(OptimizerState).where(OptimizerState.study_id == study.id)
                                         .order_by(OptimizerState.iteration)).all() if r.iteration > 0]
     return {
-        "id": study.id, "state": study.state, "iteration": study.iteration, "candidates": candidates,
+        "id": study.id, "state": study.state, "iteration": study.iteration,
+        # Before the first votes the net is untrained: its mu and sigma are prior draws.
+        "preferences_fitted": 0 if opt is None else len(opt.preferences[0]),
+        "candidates": candidates,
         "w_best": study.w_best or (None if row is None or row.iteration == 0 else row.best_w),
         "param_names": list(P.NAMES), "votes_per_participant": votes_per,
         "model_agreement": None if total == 0 else {"agree": agree, "of": total, "rate": agree / total},

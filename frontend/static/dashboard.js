@@ -257,7 +257,7 @@
 
   async function renderSummary(st) {
     const sm = await api(`/api/studies/${st.id}/summary`);
-    const has = sm.candidates && sm.candidates.length > 0;
+    const has = sm.preferences_fitted > 0 && sm.candidates.length > 0;
     $("results").hidden = !has; $("results-empty").hidden = has;
     if (!has) return;
     const names = sm.param_names;

@@ -19,6 +19,9 @@ def test_dashboard_creates_starts_and_shows_progress(browser, e2e_server, artifa
     url = e2e_server.url
     ctx = browser.new_context(viewport={"width": 1440, "height": 1000})
     page = ctx.new_page()
+    # Every file a page loads must be there (the API's 401/403 below are part of the test).
+    missing = []
+    page.on("response", lambda r: missing.append(f"{r.status} {r.url}") if r.status >= 400 and "/api/" not in r.url else None)
     page.goto(url + "/dashboard")
     page.fill("#token", "wrong-token")
     page.click("#login-form button")
@@ -48,6 +51,9 @@ def test_dashboard_creates_starts_and_shows_progress(browser, e2e_server, artifa
     start = page.locator("#btn-iteration")
     expect(start).to_have_text("Start iteration 1", timeout=60_000)
     expect(start).to_be_enabled()
+    # The net has seen no vote yet: its mu and sigma are prior draws, so no results are shown.
+    expect(page.locator("#results-empty")).to_be_visible()
+    expect(page.locator("#results")).to_be_hidden()
     page.screenshot(path=str(artifacts / "dashboard-1-created.png"), full_page=True)
     start.click()
     expect(page.locator("#s-state")).to_have_text("collecting votes")
@@ -78,6 +84,7 @@ def test_dashboard_creates_starts_and_shows_progress(browser, e2e_server, artifa
     expect(viewer.get_by_text("maxV").first).to_be_visible()
     replay.screenshot(path=str(artifacts / "dashboard-4-replay.png"))
     ctx.close()
+    assert missing == []
     assert ADMIN not in e2e_server.log()
     for t in tokens:
         assert t not in e2e_server.log()

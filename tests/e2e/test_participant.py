@@ -46,6 +46,8 @@ def test_participant_plays_votes_resumes_and_waits(browser, e2e_server, study, a
 
     ctx = browser.new_context(viewport={"width": 1400, "height": 860})
     page = ctx.new_page()
+    missing = []  # every file the page and its viewer load must be there
+    page.on("response", lambda r: missing.append(f"{r.status} {r.url}") if r.status >= 400 and "/api/" not in r.url else None)
     page.goto(p1["url"])
     expect(page.locator("#intro")).to_be_visible()
     expect(page.get_by_text("Which robots suit a cafe better?")).to_be_visible()
@@ -103,4 +105,5 @@ def test_participant_plays_votes_resumes_and_waits(browser, e2e_server, study, a
         ("p1", first_query, "A"), ("p1", second_query, "B")]
     ctx2.close()
     ctx.close()
+    assert missing == []
     assert p1["token"] not in e2e_server.log() and p2["token"] not in e2e_server.log()

@@ -35,6 +35,7 @@ def test_full_study_two_iterations_and_validation(server, admin):
     # Participants wait until the experimenter starts the iteration.
     assert httpx.get(url + "/api/me/next", headers=bearer(tokens[0])).json()["status"] == "waiting"
     wait_for(url, sid, lambda s: s["prepared"] >= 1)
+    assert httpx.get(f"{url}/api/studies/{sid}/summary", headers=admin).json()["preferences_fitted"] == 0
     r = httpx.post(f"{url}/api/studies/{sid}/iterations", headers=admin)
     assert r.status_code == 200 and r.json()["state"] == "collecting"
     # Starting again while collecting is an illegal move.
@@ -68,6 +69,7 @@ def test_full_study_two_iterations_and_validation(server, admin):
     lo, hi = summ["validation"]["ci95"]
     assert 0.0 <= lo <= summ["validation"]["rate"] <= hi <= 1.0
     assert [h["iteration"] for h in summ["history"]] == [1, 2]
+    assert summ["preferences_fitted"] == 20  # two iterations of 10 votes; validation votes are not fitted
 
     exp = httpx.get(f"{url}/api/studies/{sid}/export?format=json", headers=admin).json()
     assert len(exp["votes"]) == 30
