@@ -40,11 +40,12 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(data_dir: Path, controller: str, http: str = "auto", loop: str = "auto") -> tuple[subprocess.Popen, str]:
+def start_server(data_dir: Path, controller: str, http: str = "auto", loop: str = "auto",
+                 viser_port: int | None = None, worker_poll_s: float = 0.1) -> tuple[subprocess.Popen, str]:
     port = _free_port()
     env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
-           "PREFNAV_CONTROLLER": controller, "PREFNAV_WORKER_POLL_S": "0.1",
-           "PREFNAV_VISER_PORT": str(_free_port())}
+           "PREFNAV_CONTROLLER": controller, "PREFNAV_WORKER_POLL_S": str(worker_poll_s),
+           "PREFNAV_VISER_PORT": str(viser_port or _free_port())}
     proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--port", str(port),
                              "--log-level", "warning", "--http", http, "--loop", loop], env=env, cwd=ROOT)
     url = f"http://127.0.0.1:{port}"

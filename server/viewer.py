@@ -13,8 +13,10 @@ guards that mechanism for the pinned viser version). Paths:
 Per client: both cafes in one scene (B shifted in x), 10 robots per side as one batched mesh
 each, short trails, per-robot speed labels; one synchronised playback (play/pause, scrub,
 1x/2x/4x) driven from Python by a single playback thread for all clients. Robot poses update
-at :data:`FPS`, numbers, labels and the slider at :data:`NUMBERS_HZ`, the plots at
-:data:`PLOT_HZ`, so a client costs little CPU. A reload is a new viser client: the pair comes
+at :data:`FPS` on a fixed schedule, each speed label follows its robot once it lags by
+:data:`LABEL_SLACK_M`, numbers, label texts and the slider update at :data:`NUMBERS_HZ`, the plots
+at :data:`PLOT_HZ`: every update is a websocket message, and one thread sends them for all clients
+(``benchmarks/viewer_load.py`` measures how many it keeps at full rate). A reload is a new viser client: the pair comes
 from the database (the participant's first unanswered query) and the playback position and
 "watched to the end" come from :attr:`StudyViewer.progress`, keyed by participant and query,
 never by client id. Votes go through :func:`server.services.cast_vote` in a database session,
@@ -62,6 +64,7 @@ PLOT_HZ = 1.0  #: cumulative time series
 POLL_S = 3.0  #: how often a waiting participant's state is checked
 CONFIRM_S = 1.2  #: how long the vote confirmation shows before the next pair
 TRAIL_STEPS = 12  #: trail length in steps (1.8 s)
+LABEL_SLACK_M = 0.05  #: a speed label follows its robot once it is this far behind (each move is a message)
 GAP = 3.0  #: metres between the two cafes
 CAMERA_POSITION = (15.5, -8.0, 15.0)  #: before the scene is fitted to the client's canvas
 CAMERA_LOOK_AT = (15.5, 4.4, 0.0)
@@ -668,7 +671,7 @@ class StudyViewer:
     def _build_dynamic(self, sess: ClientSession, pair: PairData) -> None:
         scene = sess.client.scene
         v, f = self._robot
-        handles, robots, trails, labels = [], {}, {}, {}
+        handles, robots, trails, labels, label_xy = [], {}, {}, {}, {}
         for side, sd in pair.sides.items():
             n = sd.n_agents
             pose = sd.poses[0]
@@ -682,9 +685,10 @@ class StudyViewer:
                 colors=tuple(int(0.55 * c + 0.45 * 255) for c in SIDE_COLOR[side]), thickness=0.06)
             labels[side] = [scene.add_label(f"/{side}/speed/{i}", "", position=(pose[i, 0], pose[i, 1], 0.45),
                                             anchor="bottom-center", font_screen_scale=0.75) for i in range(n)]
+            label_xy[side] = pose[:, :2].astype(np.float64)  # where each label was last placed
             handles += [robots[side], trails[side], *labels[side]]
             sess.last_colors[side] = None
-        sess.scene.update(dynamic=handles, robots=robots, trails=trails, labels=labels)
+        sess.scene.update(dynamic=handles, robots=robots, trails=trails, labels=labels, label_xy=label_xy)
 
     def _build_plots(self, sess: ClientSession, pair: PairData) -> None:
         gui = sess.client.gui
@@ -735,8 +739,12 @@ class StudyViewer:
                 seg = np.stack([pts[:-1], pts[1:]], axis=2)  # (K, N, 2, 2)
                 seg = np.concatenate([seg, np.full(seg.shape[:-1] + (1,), 0.03)], axis=-1)
                 sess.scene["trails"][side].points = seg.reshape(-1, 2, 3).astype(np.float32)
-                for i, lab in enumerate(sess.scene["labels"][side]):
-                    lab.position = (float(xy[i, 0]), float(xy[i, 1]), 0.45)
+                placed = sess.scene["label_xy"][side]
+                behind = np.flatnonzero(np.hypot(*(xy - placed).T) >= LABEL_SLACK_M)
+                labels = sess.scene["labels"][side]
+                for i in behind:
+                    labels[i].position = (float(xy[i, 0]), float(xy[i, 1]), 0.45)
+                placed[behind] = xy[behind]
         sess.dirty_frame = False
 
     def _render_numbers(self, sess: ClientSession) -> None:
@@ -853,11 +861,14 @@ class StudyViewer:
     # ------------------------------------------------------------ playback thread
 
     def _loop(self) -> None:
-        last = time.monotonic()
         period = 1.0 / FPS
-        while not self._stop.wait(period):
+        last = due = time.monotonic()
+        # Frames are due at a fixed rate: waiting a whole period after each pass would make
+        # every client slower by the time all the others take.
+        while not self._stop.wait(max(0.0, due - time.monotonic())):
             now = time.monotonic()
             elapsed, last = now - last, now
+            due = max(due + period, now)  # behind schedule: never burst to catch up
             with self._lock:
                 sessions = list(self.sessions.values())
             for sess in sessions:
