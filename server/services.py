@@ -157,7 +157,7 @@ def _open_round(study: Study) -> tuple[str, int] | None:
     return None
 
 
-def _open_queries(session: Session, study: Study):
+def _open_queries(study: Study):
     """The SQL conditions of :func:`_open_round`."""
     open_round = _open_round(study)
     return None if open_round is None else (Query.kind == open_round[0], Query.iteration == open_round[1])
@@ -170,7 +170,7 @@ def next_for(session: Session, participant: Participant) -> dict:
     study = get_study(session, participant.study_id)  # this session's view, not the caller's
     if study.state == "done":
         return {"status": "done", "message": "Done, thank you! All judgements of this study are in."}
-    cond = _open_queries(session, study)
+    cond = _open_queries(study)
     if cond is None:
         return {"status": "waiting", "message": "Waiting for the next round; this page updates by itself."}
     # The votes come in one more SELECT, not one lazy load per query.
@@ -225,7 +225,7 @@ def cast_vote(session: Session, participant: Participant, query_id: int, choice:
 
 def _close_round_if_answered(session: Session, study: Study) -> None:
     remaining = session.scalar(select(func.count()).select_from(Query).outerjoin(Vote, Vote.query_id == Query.id)
-                               .where(Query.study_id == study.id, *_open_queries(session, study), Vote.id.is_(None)))
+                               .where(Query.study_id == study.id, *_open_queries(study), Vote.id.is_(None)))
     if remaining == 0:
         if study.state == "collecting":
             study.state = "training"
@@ -277,7 +277,7 @@ def latest_job(session: Session, study_id: int) -> Job | None:
 
 def status(session: Session, study: Study) -> dict:
     """State, progress per participant of the open round, job status, next action."""
-    cond = _open_queries(session, study)
+    cond = _open_queries(study)
     progress = []
     for p in study.participants:
         if cond is None:
