@@ -9,7 +9,8 @@ without drawing anything): each presses **Play** at 1x and the clients count, fo
 ``--window`` seconds, the frames in which their robots moved.
 
 Per level: the frame rate each client received (median and worst client, against ``FPS``),
-the bytes per second each received, and the server process's CPU use in cores. The clients
+the bytes per second each received, the server process's CPU use in cores, and the latency of
+``GET /api/health`` polled every 0.1 s meanwhile (the API shares the process and its GIL). The clients
 run in this process on the same machine, so at high levels they compete with the server for
 the two cores; their own CPU use is reported beside the server's.
 
@@ -26,6 +27,7 @@ import os
 import resource
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -38,6 +40,7 @@ from server_load import ROOT, H, _free_port, start_server, wait
 sys.path.insert(0, str(ROOT))
 from server.config import Settings  # noqa: E402
 from server.viewer import FPS, VISER_VERSION  # noqa: E402
+from sim.env import DT  # noqa: E402
 from tests.viser_client import camera, decode, gui_uuid, moved_robots, set_value  # noqa: E402
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
@@ -81,7 +84,16 @@ def own_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-async def level(viser_port: int, tokens: list[str], window: float, server_pid: int) -> dict:
+def probe_api(url: str, stop: threading.Event, out: list[float]) -> None:
+    """``GET /api/health`` (one database read) every 0.1 s: what the viewer leaves the API."""
+    with httpx.Client(timeout=30) as client:
+        while not stop.wait(0.1):
+            t0 = time.perf_counter()
+            client.get(url + "/api/health").raise_for_status()
+            out.append((time.perf_counter() - t0) * 1e3)
+
+
+async def level(viser_port: int, url: str, tokens: list[str], window: float, server_pid: int) -> dict:
     start = asyncio.Event()
     outs = [{} for _ in tokens]
     tasks = [asyncio.create_task(participant(viser_port, t, start, window, o)) for t, o in zip(tokens, outs)]
@@ -93,15 +105,22 @@ async def level(viser_port: int, tokens: list[str], window: float, server_pid: i
         await asyncio.sleep(0.1)
     await asyncio.sleep(1.0)  # let the connection burst settle before measuring
     c0, own0, t0 = cpu_s(server_pid), own_cpu_s(), time.perf_counter()
+    stop, api_ms = threading.Event(), []
+    prober = threading.Thread(target=probe_api, args=(url, stop, api_ms), daemon=True)
+    prober.start()
     start.set()
     await asyncio.gather(*tasks)
     wall = time.perf_counter() - t0
+    stop.set()
+    prober.join()
     fps = np.array([o["fps"] for o in outs])
     return {"benchmark": "viewer_playback", "clients": len(tokens), "target_fps": FPS, "window_s": window,
             "fps_median": round(float(np.median(fps)), 2), "fps_worst": round(float(fps.min()), 2),
             "kB_per_s_per_client": round(float(np.median([o["bytes_per_s"] for o in outs])) / 1e3, 1),
             "server_cpu_cores": round((cpu_s(server_pid) - c0) / wall, 2),
-            "clients_cpu_cores": round((own_cpu_s() - own0) / wall, 2)}
+            "clients_cpu_cores": round((own_cpu_s() - own0) / wall, 2),
+            "api_health_p50_ms": round(float(np.percentile(api_ms, 50)), 2),
+            "api_health_p99_ms": round(float(np.percentile(api_ms, 99)), 2)}
 
 
 def main() -> None:
@@ -113,8 +132,8 @@ def main() -> None:
     args = ap.parse_args()
     if any(n < 1 for n in args.levels):
         ap.error("--levels must all be at least 1")
-    if not 1.0 <= args.window <= args.steps * 0.15 - 5:
-        ap.error(f"--window must be between 1 and {args.steps * 0.15 - 5:.0f} s (the playback of --steps, less 5 s)")
+    if not 1.0 <= args.window <= args.steps * DT - 5:
+        ap.error(f"--window must be between 1 and {args.steps * DT - 5:.0f} s (the playback of --steps, less 5 s)")
     names = [f"p{i}" for i in range(sum(args.levels))]
     out = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -133,7 +152,7 @@ def main() -> None:
             tokens = [p["token"] for p in study["participants"]]
             at = 0
             for n in args.levels:
-                out.append(asyncio.run(level(viser_port, tokens[at:at + n], args.window, proc.pid)))
+                out.append(asyncio.run(level(viser_port, url, tokens[at:at + n], args.window, proc.pid)))
                 at += n
                 print(json.dumps(out[-1]), flush=True)
         finally:

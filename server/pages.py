@@ -15,7 +15,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from fastapi import APIRouter, FastAPI, Request
-from fastapi.responses import HTMLResponse, RedirectResponse
+from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
 from server import services as svc
@@ -76,9 +76,9 @@ def root() -> RedirectResponse:
 
 
 @router.get("/favicon.ico")
-def favicon() -> RedirectResponse:
+def favicon() -> FileResponse:
     # Pages link the SVG; this is for what asks the conventional path (the API docs, bookmarks).
-    return RedirectResponse("/static/favicon.svg", status_code=301)
+    return FileResponse(FRONTEND / "static" / "favicon.svg", media_type="image/svg+xml")
 
 
 def mount_static(app: FastAPI) -> None:

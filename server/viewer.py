@@ -64,7 +64,8 @@ PLOT_HZ = 1.0  #: cumulative time series
 POLL_S = 3.0  #: how often a waiting participant's state is checked
 CONFIRM_S = 1.2  #: how long the vote confirmation shows before the next pair
 TRAIL_STEPS = 12  #: trail length in steps (1.8 s)
-LABEL_SLACK_M = 0.05  #: a speed label follows its robot once it is this far behind (each move is a message)
+LABEL_SLACK_M = 0.05  #: while playing, a speed label follows its robot once this far behind (each move is a message)
+MIN_IDLE = 0.2  #: the playback thread rests at least this share of a frame period, even when behind
 GAP = 3.0  #: metres between the two cafes
 CAMERA_POSITION = (15.5, -8.0, 15.0)  #: before the scene is fitted to the client's canvas
 CAMERA_LOOK_AT = (15.5, 4.4, 0.0)
@@ -740,7 +741,9 @@ class StudyViewer:
                 seg = np.concatenate([seg, np.full(seg.shape[:-1] + (1,), 0.03)], axis=-1)
                 sess.scene["trails"][side].points = seg.reshape(-1, 2, 3).astype(np.float32)
                 placed = sess.scene["label_xy"][side]
-                behind = np.flatnonzero(np.hypot(*(xy - placed).T) >= LABEL_SLACK_M)
+                # At rest (paused, ended, scrubbed) every label goes exactly onto its robot.
+                slack = LABEL_SLACK_M if sess.playing else 1e-9
+                behind = np.flatnonzero(np.hypot(*(xy - placed).T) >= slack)
                 labels = sess.scene["labels"][side]
                 for i in behind:
                     labels[i].position = (float(xy[i, 0]), float(xy[i, 1]), 0.45)
@@ -864,8 +867,9 @@ class StudyViewer:
         period = 1.0 / FPS
         last = due = time.monotonic()
         # Frames are due at a fixed rate: waiting a whole period after each pass would make
-        # every client slower by the time all the others take.
-        while not self._stop.wait(max(0.0, due - time.monotonic())):
+        # every client slower by the time all the others take. Behind schedule, it still rests
+        # a little: the API and viser's sending share the GIL with it.
+        while not self._stop.wait(max(MIN_IDLE * period, due - time.monotonic())):
             now = time.monotonic()
             elapsed, last = now - last, now
             due = max(due + period, now)  # behind schedule: never burst to catch up

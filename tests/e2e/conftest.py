@@ -89,3 +89,9 @@ def artifacts() -> Path:
 
 def admin_headers() -> dict:
     return {"Authorization": f"Bearer {ADMIN}"}
+
+
+def record_missing_files(ctx, missing: list[str]) -> None:
+    """Collects into ``missing`` every file (not an API answer) that a page of ``ctx`` failed to get.
+    Headless Chromium asks for no favicon: ``tests/server/test_pages.py`` checks the icons."""
+    ctx.on("response", lambda r: missing.append(f"{r.status} {r.url}") if r.status >= 400 and "/api/" not in r.url else None)

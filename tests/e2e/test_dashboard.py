@@ -7,7 +7,7 @@ import json
 import pytest
 
 from prefnav_cli.bots_cmds import run_bots
-from tests.e2e.conftest import ADMIN
+from tests.e2e.conftest import ADMIN, record_missing_files
 from tests.server.conftest import wait_for
 
 pytestmark = pytest.mark.e2e
@@ -19,9 +19,8 @@ def test_dashboard_creates_starts_and_shows_progress(browser, e2e_server, artifa
     url = e2e_server.url
     ctx = browser.new_context(viewport={"width": 1440, "height": 1000})
     page = ctx.new_page()
-    # Every file a page loads must be there (the API's 401/403 below are part of the test).
-    missing = []
-    page.on("response", lambda r: missing.append(f"{r.status} {r.url}") if r.status >= 400 and "/api/" not in r.url else None)
+    missing = []  # files the pages failed to load (the API's 401/403 below are part of the test)
+    record_missing_files(ctx, missing)
     page.goto(url + "/dashboard")
     page.fill("#token", "wrong-token")
     page.click("#login-form button")

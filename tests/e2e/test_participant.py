@@ -7,7 +7,7 @@ import time
 import httpx
 import pytest
 
-from tests.e2e.conftest import E2E_OPTIMIZER, admin_headers
+from tests.e2e.conftest import E2E_OPTIMIZER, admin_headers, record_missing_files
 from tests.server.conftest import wait_for
 
 pytestmark = pytest.mark.e2e
@@ -46,8 +46,8 @@ def test_participant_plays_votes_resumes_and_waits(browser, e2e_server, study, a
 
     ctx = browser.new_context(viewport={"width": 1400, "height": 860})
     page = ctx.new_page()
-    missing = []  # every file the page and its viewer load must be there
-    page.on("response", lambda r: missing.append(f"{r.status} {r.url}") if r.status >= 400 and "/api/" not in r.url else None)
+    missing = []  # files the pages and their viewer failed to load
+    record_missing_files(ctx, missing)
     page.goto(p1["url"])
     expect(page.locator("#intro")).to_be_visible()
     expect(page.get_by_text("Which robots suit a cafe better?")).to_be_visible()
@@ -63,6 +63,7 @@ def test_participant_plays_votes_resumes_and_waits(browser, e2e_server, study, a
 
     # A second participant at the same time gets their own pair.
     ctx2 = browser.new_context(viewport={"width": 1200, "height": 800})
+    record_missing_files(ctx2, missing)
     page2 = ctx2.new_page()
     page2.goto(p2["url"])
     page2.click("#start")

@@ -27,17 +27,18 @@ def test_every_page_links_an_icon_and_only_files_that_exist(server, admin):
     url = server.url
     created = httpx.post(url + "/api/studies", headers=admin, timeout=30,
                          json={"name": "pages", "participants": ["p1"], "steps": 20, "agents": 3}).json()
-    pages = ["/dashboard", "/dashboard/replay", "/p/" + created["participants"][0]["token"], "/p/not-a-token"]
-    for page in pages:
+    pages = {"/dashboard": 200, "/dashboard/replay": 200, "/p/" + created["participants"][0]["token"]: 200,
+             "/p/not-a-token": 404}  # an unknown link still gets the page, saying so
+    for page, code in pages.items():
         r = httpx.get(url + page)
-        assert r.status_code in (200, 404) and r.headers["content-type"].startswith("text/html"), page
+        assert r.status_code == code and r.headers["content-type"].startswith("text/html"), page
         parser = _Refs()
         parser.feed(r.text)
         assert parser.icons, f"{page} links no icon"
         for ref in parser.refs:
-            if ref.startswith("/"):
-                assert httpx.get(url + ref).status_code == 200, f"{page} links {ref}, which is not served"
+            assert ref.startswith("/"), f"{page} links {ref} relative to its own path"
+            assert httpx.get(url + ref).status_code == 200, f"{page} links {ref}, which is not served"
 
-    icon = httpx.get(url + "/favicon.ico", follow_redirects=True)
+    icon = httpx.get(url + "/favicon.ico")
     assert icon.status_code == 200 and icon.headers["content-type"].startswith("image/svg+xml")
     assert "<svg" in icon.text

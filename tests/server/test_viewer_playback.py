@@ -14,6 +14,7 @@ viser = pytest.importorskip("viser")
 websockets = pytest.importorskip("websockets")
 
 from server import services as svc  # noqa: E402
+from server import viewer as viewer_module  # noqa: E402
 from server.render import Renderer  # noqa: E402
 from server.viewer import LABEL_SLACK_M, StudyViewer  # noqa: E402
 from server.worker import Worker  # noqa: E402
@@ -68,19 +69,68 @@ async def _play_to_the_end(viewer: StudyViewer, token: str):
 
 def test_playback_moves_robots_and_keeps_each_label_beside_its_robot(viewer_with_a_pair):
     viewer, token = viewer_with_a_pair
+    placements = []  # where the server put side A's labels after each frame
+    render = viewer._render_frame
+
+    def recording(sess):
+        render(sess)
+        placements.append(sess.scene["label_xy"]["A"].copy())
+
+    viewer._render_frame = recording
     frames, label_moves, side, held = asyncio.run(_play_to_the_end(viewer, token))
     final = side.poses[-1, :, :2]
     assert frames >= 10, "robots must move frame by frame (60 steps at 4x take 2.25 s at 15 frames/s)"
     assert label_moves, "no speed label followed its robot"
+    # Playback ended, so every label sits exactly on its robot: on the server and as last sent.
+    np.testing.assert_allclose(held, final, atol=1e-6)
     for i in range(side.n_agents):
-        name = f"/A/speed/{i}"
-        placed = np.array(label_moves.get(name, [[*side.poses[0, i, :2], 0.45]]))
-        # Each label ends within the slack of its robot's last pose, on the server and as sent.
-        assert np.hypot(*(held[i] - final[i])) < LABEL_SLACK_M
-        assert np.hypot(*(placed[-1, :2] - final[i])) < LABEL_SLACK_M
-        # Consecutive moves of a label are at least the slack apart: no message for a robot that barely moved.
-        if len(placed) > 1:
-            assert np.hypot(*np.diff(placed[:, :2], axis=0).T).min() >= LABEL_SLACK_M - 1e-6
-        # So a robot that travelled d metres moved its label at most d / slack times.
+        sent = label_moves.get(f"/A/speed/{i}")
+        if sent is not None:
+            np.testing.assert_allclose(sent[-1][:2], final[i], atol=1e-5)
+        # While playing, a label moved only once its robot was the slack away (the last move
+        # is the snap at the end). viser may drop superseded messages, so this is read on the server.
+        moves = [p[i] for p, q in zip(placements[1:], placements[:-1]) if not np.array_equal(p[i], q[i])]
+        steps = np.hypot(*np.diff(np.array([placements[0][i], *moves]), axis=0).T)
+        assert np.all(steps[:-1] >= LABEL_SLACK_M - 1e-9), steps
+        # So a robot that travelled d metres moved its label at most d / slack times, plus the snap.
         travelled = np.hypot(*np.diff(side.poses[:, i, :2], axis=0).T).sum()
-        assert len(label_moves.get(name, [])) <= travelled / LABEL_SLACK_M + 1e-9
+        assert len(moves) <= travelled / LABEL_SLACK_M + 1
+
+
+class _Clock:
+    """A fake monotonic clock that the playback loop's waits and ticks advance."""
+
+    def __init__(self, stop_at: float):
+        self.t, self.stop_at, self.waits = 0.0, stop_at, []
+
+    def monotonic(self) -> float:
+        return self.t
+
+    def wait(self, timeout: float) -> bool:  # Event.wait: True means "stop"
+        self.waits.append(timeout)
+        self.t += timeout
+        return self.t >= self.stop_at
+
+
+@pytest.mark.parametrize("work_s,expected_ticks", [(0.04, 15), (0.10, 9)])
+def test_the_playback_thread_keeps_a_fixed_rate_and_always_rests(monkeypatch, work_s, expected_ticks):
+    """One pass over the clients taking ``work_s``: frames stay 1/FPS apart while the work fits
+    in a period (a rest of a whole period after the work gave 9 frames/s at 40 ms); when it does
+    not, the thread still rests MIN_IDLE of a period between passes, and playback time follows the clock."""
+    clock = _Clock(stop_at=0.99)  # (not 1.0: the sum of the waits may fall just short of it)
+    monkeypatch.setattr(viewer_module.time, "monotonic", clock.monotonic)
+    viewer = StudyViewer(db=None, notify=lambda: None)
+    viewer._stop = clock
+    ticks = []
+
+    def tick(sess, now, elapsed):
+        ticks.append((now, elapsed))
+        clock.t += work_s
+
+    viewer._tick = tick
+    viewer.sessions = {0: object()}
+    viewer._loop()
+    assert len(ticks) == expected_ticks
+    assert min(clock.waits) >= viewer_module.MIN_IDLE / viewer_module.FPS - 1e-12
+    # elapsed is the real time between passes, so playback speed does not depend on the load
+    assert sum(e for _, e in ticks) == pytest.approx(ticks[-1][0])
