@@ -181,17 +181,23 @@ def main() -> None:
         finally:
             proc.terminate()
             proc.wait(20)
-    load = os.getloadavg()[0]
-    res = ROOT / "benchmarks" / "results" / "server_load.jsonl"
-    res.parent.mkdir(parents=True, exist_ok=True)
     # What "auto" resolved to: uvicorn takes httptools and uvloop when they are installed.
     http = args.http if args.http != "auto" else ("httptools" if find_spec("httptools") else "h11")
     loop = args.loop if args.loop != "auto" else ("uvloop" if find_spec("uvloop") else "asyncio")
     for o in out:
         o["http"], o["loop"] = http, loop
+    save_results("server_load", out)
+
+
+def save_results(name: str, out: list[dict]) -> None:
+    """Writes ``benchmarks/results/<name>.jsonl`` with the load average; lines of benchmarks not
+    measured this time (e.g. ``--skip-turnaround``) are kept."""
+    load = os.getloadavg()[0]
+    res = ROOT / "benchmarks" / "results" / f"{name}.jsonl"
+    res.parent.mkdir(parents=True, exist_ok=True)
     measured = {o["benchmark"] for o in out}
     kept = [line for line in (res.read_text().splitlines() if res.is_file() else [])
-            if line.strip() and json.loads(line)["benchmark"] not in measured]  # e.g. --skip-turnaround
+            if line.strip() and json.loads(line)["benchmark"] not in measured]
     res.write_text("".join(line + "\n" for line in kept)
                    + "".join(json.dumps({**o, "loadavg_1m": round(load, 2)}) + "\n" for o in out))
 

@@ -35,7 +35,7 @@ import httpx
 import numpy as np
 import websockets
 
-from server_load import ROOT, H, _free_port, start_server, wait
+from server_load import ROOT, H, _free_port, save_results, start_server, wait
 
 sys.path.insert(0, str(ROOT))
 from server.config import Settings  # noqa: E402
@@ -98,10 +98,9 @@ async def level(viser_port: int, url: str, tokens: list[str], window: float, ser
     outs = [{} for _ in tokens]
     tasks = [asyncio.create_task(participant(viser_port, t, start, window, o)) for t, o in zip(tokens, outs)]
     while not all(o.get("ready") for o in outs):
-        if any(t.done() for t in tasks):
-            for t in tasks:
-                if t.done():
-                    t.result()  # re-raises what went wrong
+        for t in tasks:
+            if t.done():
+                t.result()  # a client that stopped before starting: re-raises what went wrong
         await asyncio.sleep(0.1)
     await asyncio.sleep(1.0)  # let the connection burst settle before measuring
     c0, own0, t0 = cpu_s(server_pid), own_cpu_s(), time.perf_counter()
@@ -158,10 +157,7 @@ def main() -> None:
         finally:
             proc.terminate()
             proc.wait(20)
-    load = os.getloadavg()[0]
-    res = ROOT / "benchmarks" / "results" / "viewer_load.jsonl"
-    res.parent.mkdir(parents=True, exist_ok=True)
-    res.write_text("".join(json.dumps({**o, "loadavg_1m": round(load, 2)}) + "\n" for o in out))
+    save_results("viewer_load", out)
 
 
 if __name__ == "__main__":
