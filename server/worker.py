@@ -123,17 +123,18 @@ class Worker:
             renderer = Renderer(controller, self.renderer.policy_path)
         else:
             renderer = self.renderer
+        pairs = list(pairs)
+        seeds = [env_seed(study, kind, iteration, idx) for idx in range(len(pairs))]
+        rendered = renderer.render_pairs(study.settings["layout"], pairs, int(study.settings["agents"]),
+                                         int(study.settings["steps"]), seeds,
+                                         progress=lambda frac: self._progress(job.id, 0.2 + 0.8 * frac))
         rows = []
-        for idx, (w1, w2) in enumerate(pairs):
-            seed = env_seed(study, kind, iteration, idx)
-            t1, t2 = renderer.render_pair(study.settings["layout"], w1, w2, int(study.settings["agents"]),
-                                          int(study.settings["steps"]), seed)
+        for idx, ((w1, w2), (t1, t2), seed) in enumerate(zip(pairs, rendered, seeds)):
             rows.append({"index": idx, "w1": [float(x) for x in w1], "w2": [float(x) for x in w2], "seed": seed,
                          # encoded here, not in the write transaction that stores them
                          "first_is_a": bool(rng.random() < 0.5), "t1": t1.to_bytes(), "t2": t2.to_bytes(),
                          "participant_id": participants[idx % len(participants)].id,
                          "controller": renderer.kind})
-            self._progress(job.id, 0.2 + 0.8 * (idx + 1) / len(pairs))
         return rows
 
     def _store_queries(self, s, study_id: int, kind: str, iteration: int, rows: list[dict]) -> None:

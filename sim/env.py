@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -164,22 +164,34 @@ class NavEnv:
             given to :meth:`reset` (or mid_mid).
         shared_episodes: every environment gets the same starts, goals and noise (all envs on
             one layout): B parameters compared side by side in one batch, as a preference
-            query's pair is.
+            query's pair is. ``seed`` may then be a sequence of G seeds: the envs form G
+            consecutive groups of ``n_envs / G``, and each group runs exactly as a shared
+            ``NavEnv(seed=seed[g])`` of its own would (G query pairs in one batch).
     """
 
     def __init__(self, world: World, n_envs: int = 1, n_agents: int = 10, max_steps: int = 500,
-                 seed: int = 0, layout_sampler: Callable | None = None,
+                 seed: int | Sequence[int] = 0, layout_sampler: Callable | None = None,
                  params_sampler: Callable | None = None, shared_episodes: bool = False):
         self.world, self.E, self.N, self.T = world, int(n_envs), int(n_agents), int(max_steps)
-        ss = np.random.SeedSequence(seed)
-        noise_ss, reset_ss, param_ss, layout_ss = ss.spawn(4)
-        self.noise_rng = np.random.default_rng(noise_ss)
-        self._reset_seeds = reset_ss
-        self.param_rng = np.random.default_rng(param_ss)
-        self.layout_rng = np.random.default_rng(layout_ss)
+        seeds = [int(x) for x in np.atleast_1d(seed)]
+        if len(seeds) > 1:
+            if not shared_episodes:
+                raise ValueError("several seeds need shared_episodes=True (one seed per group of envs)")
+            if self.E % len(seeds):
+                raise ValueError(f"n_envs={self.E} does not split into {len(seeds)} equal groups")
+            if layout_sampler is not None or params_sampler is not None:
+                raise ValueError("groups of envs with their own seeds keep their layout and w")
+        streams = [np.random.SeedSequence(x).spawn(4) for x in seeds]
+        self.noise_rngs = [np.random.default_rng(st[0]) for st in streams]
+        self.noise_rng = self.noise_rngs[0]
+        self._reset_seeds = streams[0][1]
+        self._group_entropy = [st[1].entropy for st in streams]
+        self.param_rng = np.random.default_rng(streams[0][2])
+        self.layout_rng = np.random.default_rng(streams[0][3])
         self.layout_sampler = layout_sampler
         self.params_sampler = params_sampler
         self.shared = bool(shared_episodes)
+        self._group_size = self.E // len(seeds)
         self.episode = np.zeros(self.E, dtype=np.int64)
         E, N = self.E, self.N
         self.layout_id = np.arange(E) % len(world)
@@ -210,7 +222,8 @@ class NavEnv:
         world = self.world
         for e in envs:  # episode starts only, never inside the step's hot path
             stream = 0 if self.shared else int(e)
-            rng = np.random.default_rng([self._reset_seeds.entropy, stream, int(self.episode[e])])
+            entropy = self._group_entropy[e // self._group_size] if self.shared else self._reset_seeds.entropy
+            rng = np.random.default_rng([entropy, stream, int(self.episode[e])])
             self.episode[e] += 1
             if self.layout_sampler is not None:
                 self.layout_id[e] = int(self.layout_sampler(self.layout_rng))
@@ -725,11 +738,11 @@ class NavEnv:
         if draw_noise:
             # Fixed shapes every step: the noise stream never depends on w or on events.
             B = 1 if self.shared else E
-            self._noise = (
-                self.noise_rng.normal(0.0, SCAN_NOISE, (B, N, N_BINS)),
-                self.noise_rng.normal(1.0, SCALE_NOISE, (B, N, 6)),
-                self.noise_rng.normal(0.0, PHI_NOISE, (B, N)),
-            )
+            draws = [(rng.normal(0.0, SCAN_NOISE, (B, N, N_BINS)), rng.normal(1.0, SCALE_NOISE, (B, N, 6)),
+                      rng.normal(0.0, PHI_NOISE, (B, N))) for rng in self.noise_rngs]
+            # Each group draws what a shared env of its own seed would, repeated over its envs.
+            self._noise = draws[0] if len(draws) == 1 else tuple(
+                np.repeat(np.concatenate(parts), self._group_size, axis=0) for parts in zip(*draws))
         n_scan, n_scale, n_phi = self._noise
         obs = np.empty((E, N, OBS_DIM), dtype=np.float32)
         obs[..., :18] = _clip(self.clean_scan + n_scan, 0.0, MAX_RANGE)

@@ -1,6 +1,8 @@
 """Run a controller in the batched environment and record :class:`Trajectory` objects."""
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 
 from sim import params as P
@@ -10,7 +12,7 @@ from sim.trajectory import Trajectory
 
 
 def rollout(world: World, controller, w: np.ndarray, *, n_agents: int = 10, steps: int = 500,
-            seed: int = 0, progress=None) -> list[Trajectory]:
+            seed: int | Sequence[int] = 0, progress=None) -> list[Trajectory]:
     """Roll out one environment per row of ``w`` on ``world``'s first layout, one seed for all.
 
     Args:
@@ -18,8 +20,14 @@ def rollout(world: World, controller, w: np.ndarray, *, n_agents: int = 10, step
             they share the env seed (``shared_episodes``), so starts, waypoints and noise are
             the same in every one (a query's pair is ``rollout(world, c, [w1, w2], seed=s)``).
             ``(B, N, 7)`` gives each agent its own w.
+        seed: one seed, or G seeds for G consecutive groups of B / G rows, each group sharing
+            its own starts, waypoints and noise (G query pairs in one batch:
+            ``rollout(world, c, [w1, w2, w3, w4], seed=[s, t])``). A batched controller may round
+            differently with the batch size, so a group's trajectories match a rollout of that
+            group alone exactly only for controllers that treat each agent on its own.
         controller: anything with ``act(obs, w, hidden) -> (action, hidden)`` and
             ``initial_hidden(batch_shape)``.
+        progress: called with the number of steps done after each step.
     Returns:
         B trajectories.
     """
@@ -29,7 +37,8 @@ def rollout(world: World, controller, w: np.ndarray, *, n_agents: int = 10, step
     if w.ndim == 2:
         w = np.repeat(w[:, None, :], n_agents, axis=1)
     B = w.shape[0]
-    env = NavEnv(world, n_envs=B, n_agents=n_agents, max_steps=steps + 1, seed=seed, shared_episodes=True)
+    seeds = [int(x) for x in np.atleast_1d(seed)]
+    env = NavEnv(world, n_envs=B, n_agents=n_agents, max_steps=steps + 1, seed=seeds, shared_episodes=True)
     obs = env.reset(w)
     hidden = controller.initial_hidden((B, n_agents))
     poses = np.zeros((steps + 1, B, n_agents, 3))
@@ -60,7 +69,7 @@ def rollout(world: World, controller, w: np.ndarray, *, n_agents: int = 10, step
     comp = world.layouts[0].layout
     name = getattr(controller, "name", type(controller).__name__)
     return [
-        Trajectory(comp.name, comp.seed, int(seed), w[b], poses[:, b], v[:, b], om[:, b], parts[:, b],
+        Trajectory(comp.name, comp.seed, seeds[b * len(seeds) // B], w[b], poses[:, b], v[:, b], om[:, b], parts[:, b],
                    stop[:, b], coll[:, b], t_soc[:, b], wps[:, b], controller=name)
         for b in range(B)
     ]

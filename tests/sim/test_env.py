@@ -142,3 +142,30 @@ def test_heading_stays_wrapped(room_world):
     for _ in range(3):
         env.step(np.array([[[-0.579, 1.0]]]))  # v = 0, full left turn
     assert -math.pi <= env.theta[0, 0] < math.pi
+
+
+def test_groups_of_envs_share_starts_and_noise_within_but_not_across(cafe_world):
+    env = NavEnv(cafe_world, n_envs=4, n_agents=10, seed=[4, 9], shared_episodes=True)
+    env.reset()
+    env.step(np.zeros((4, 10, 2)))
+    alone = [NavEnv(cafe_world, n_envs=1, n_agents=10, seed=s, shared_episodes=True) for s in (4, 9)]
+    for g, one in enumerate(alone):
+        one.reset()
+        one.step(np.zeros((1, 10, 2)))
+        for e in (2 * g, 2 * g + 1):
+            np.testing.assert_array_equal(env.pos[e], one.pos[0])
+            np.testing.assert_array_equal(env.goal_seq[e], one.goal_seq[0])
+            for x, y in zip(env._noise, one._noise):
+                np.testing.assert_array_equal(x[e], y[0])
+    assert not np.allclose(env.pos[0], env.pos[2])
+    assert not np.allclose(env._noise[0][0], env._noise[0][2])
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"n_envs": 4, "seed": [1, 2]}, "shared_episodes"),
+    ({"n_envs": 3, "seed": [1, 2], "shared_episodes": True}, "equal groups"),
+    ({"n_envs": 2, "seed": [1, 2], "shared_episodes": True, "params_sampler": lambda rng, n: None}, "keep"),
+])
+def test_groups_of_envs_refuse_what_they_cannot_share(cafe_world, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        NavEnv(cafe_world, n_agents=2, **kwargs)

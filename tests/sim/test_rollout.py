@@ -46,3 +46,21 @@ def test_trajectory_records_what_the_environment_did(cafe_world):
     # Positions move by v dt per step (no collisions in 30 steps from rest at 1 m spacing).
     step = np.linalg.norm(np.diff(tr.poses[:, :, :2], axis=0), axis=-1)
     np.testing.assert_allclose(step, np.abs(tr.v) * tr.dt, atol=1e-9)
+
+
+def test_groups_with_their_own_seeds_run_as_their_own_rollouts(cafe_world):
+    """Three query pairs in one batch: each pair gets exactly the starts, waypoints, noise and
+    (with a controller that treats every agent on its own) the motion of a rollout of that
+    pair alone with its seed."""
+    W = P.sample(np.random.default_rng(1), 6)
+    seeds = [3, 8, 3_000_011]
+    batched = rollout(cafe_world, ScriptedController(), W, n_agents=10, steps=STEPS, seed=seeds)
+    for g, s in enumerate(seeds):
+        alone = rollout(cafe_world, ScriptedController(), W[2 * g:2 * g + 2], n_agents=10, steps=STEPS, seed=s)
+        for tr, single in zip(batched[2 * g:2 * g + 2], alone):
+            assert tr.env_seed == s
+            for name in ("poses", "v", "omega", "parts", "stop", "collision", "t_social", "waypoints"):
+                np.testing.assert_array_equal(getattr(tr, name), getattr(single, name))
+    # The groups really differ: their own starts, not the first group's.
+    assert not np.allclose(batched[0].poses[0], batched[2].poses[0])
+    assert not np.allclose(batched[2].poses[0], batched[4].poses[0])
