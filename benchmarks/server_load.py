@@ -155,6 +155,7 @@ def main() -> None:
     ap.add_argument("--latency-repeats", type=int, default=3, help="vote-latency runs per load (median of each figure)")
     ap.add_argument("--think", type=float, default=2.0, help="longest pause between a participant's votes (paced load)")
     ap.add_argument("--skip-turnaround", action="store_true")
+    ap.add_argument("--skip-latency", action="store_true", help="measure only the iteration turnaround")
     ap.add_argument("--http", default="auto", help="uvicorn's HTTP implementation (auto: httptools when installed)")
     ap.add_argument("--loop", default="auto", help="uvicorn's event loop (auto: uvloop when installed)")
     ap.add_argument("--controller", default=None, help="policy or scripted (default: policy if the checkpoint exists)")
@@ -162,6 +163,8 @@ def main() -> None:
     for name in ("repeats", "latency_repeats", "participants", "pairs"):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be at least 1")
+    if args.skip_latency and args.skip_turnaround:
+        ap.error("--skip-latency with --skip-turnaround leaves nothing to measure")
     from policies.policy import DEFAULT_CHECKPOINT
 
     controller = args.controller or ("policy" if DEFAULT_CHECKPOINT.is_file() else "scripted")
@@ -169,7 +172,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         proc, url = start_server(Path(tmp), controller, args.http, args.loop)
         try:
-            for think in (0.0, args.think):
+            for think in () if args.skip_latency else (0.0, args.think):
                 runs = [vote_latency(url, args.participants, args.pairs, think) for _ in range(args.latency_repeats)]
                 out.append({**runs[0], "repeats": len(runs),
                             **{k: round(float(np.median([r[k] for r in runs])), 2) for k in ("p50_ms", "p99_ms", "max_ms")},
