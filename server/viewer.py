@@ -66,6 +66,9 @@ CONFIRM_S = 1.2  #: how long the vote confirmation shows before the next pair
 TRAIL_STEPS = 12  #: trail length in steps (1.8 s)
 LABEL_SLACK_M = 0.05  #: while playing, a speed label follows its robot once this far behind (each move is a message)
 MIN_IDLE = 0.2  #: the playback thread rests at least this share of a frame period, even when behind
+#: A frame later than this (an overloaded or stalled server) plays only this much time: the robots
+#: pick up where they were instead of jumping ahead unseen, and "watched" stays what was shown.
+MAX_FRAME_GAP_S = 0.5
 GAP = 3.0  #: metres between the two cafes
 CAMERA_POSITION = (15.5, -8.0, 15.0)  #: before the scene is fitted to the client's canvas
 CAMERA_LOOK_AT = (15.5, 4.4, 0.0)
@@ -896,13 +899,11 @@ class StudyViewer:
                 return
             if sess.playing:
                 dt = next(iter(pair.sides.values())).dt
-                start = sess.step
-                sess.step = min(float(pair.steps), start + SPEEDS[sess.progress.speed] * elapsed / dt)
-                if start <= sess.progress.watched + 1.0:  # continuous playback extends what was watched
-                    was_ok = sess.can_vote
-                    sess.progress.watched = max(sess.progress.watched, sess.step)
-                    if sess.can_vote != was_ok:
-                        self._update_vote_ui(sess)
+                was_ok = sess.can_vote
+                sess.step, sess.progress.watched = advance_playback(
+                    sess.step, sess.progress.watched, elapsed, SPEEDS[sess.progress.speed], dt, pair.steps)
+                if sess.can_vote != was_ok:
+                    self._update_vote_ui(sess)
                 sess.progress.step = sess.step
                 if sess.step >= pair.steps:
                     sess.playing = False
@@ -917,6 +918,15 @@ class StudyViewer:
                 self._render_plots(sess)
         finally:
             sess.lock.release()
+
+
+def advance_playback(step: float, watched: float, elapsed: float, speed: float, dt: float,
+                     steps: int) -> tuple[float, float]:
+    """The step after ``elapsed`` s of playback at ``speed`` (at most :data:`MAX_FRAME_GAP_S` of
+    it), and how far the run has now been watched: continuous playback from within a step of
+    what was watched extends it; playing on from a point scrubbed ahead does not."""
+    new = min(float(steps), step + speed * min(elapsed, MAX_FRAME_GAP_S) / dt)
+    return new, (max(watched, new) if step <= watched + 1.0 else watched)
 
 
 def _icon(name: str):

@@ -134,3 +134,21 @@ def test_the_playback_thread_keeps_a_fixed_rate_and_always_rests(monkeypatch, wo
     assert min(clock.waits) >= viewer_module.MIN_IDLE / viewer_module.FPS - 1e-12
     # elapsed is the real time between passes, so playback speed does not depend on the load
     assert sum(e for _, e in ticks) == pytest.approx(ticks[-1][0])
+
+
+def test_playback_follows_the_clock_but_never_jumps_ahead_unseen():
+    advance = viewer_module.advance_playback
+    dt, steps = 0.15, 500
+    # On time, at 1x: one frame (1/15 s) of playback, and it counts as watched.
+    step, watched = advance(10.0, 10.0, 1 / 15, 1.0, dt, steps)
+    assert step == pytest.approx(10.0 + (1 / 15) / dt) and watched == step
+    # A 5 s stall at 4x plays 0.5 s, not 5 s: 13.3 steps instead of 133 never drawn (the old
+    # loop counted them as watched, so a stalled server could enable the vote unseen).
+    step, watched = advance(10.0, 10.0, 5.0, 4.0, dt, steps)
+    assert step == pytest.approx(10.0 + 4.0 * viewer_module.MAX_FRAME_GAP_S / dt)
+    assert watched == step
+    # Playing on from a point scrubbed ahead of what was watched does not extend it.
+    step, watched = advance(300.0, 40.0, 1 / 15, 2.0, dt, steps)
+    assert step > 300.0 and watched == 40.0
+    # The end is the end.
+    assert advance(499.9, 499.9, 0.2, 4.0, dt, steps) == (500.0, 500.0)
