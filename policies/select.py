@@ -9,6 +9,7 @@ on validation layouts: procedural maze and room seeds 90001-90004. The training 
 from __future__ import annotations
 
 import json
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -45,12 +46,19 @@ def validation_params(controller) -> np.ndarray:
     return P.parse(fixed)[None] if fixed else np.stack(list(P.BASELINES.values()))
 
 
+@lru_cache(maxsize=None)
+def validation_world(name: str, seed: int) -> World:
+    """Compiled once per process: building a layout's tables (about 1.5 s) took longer than
+    scoring a checkpoint on it, and every checkpoint is scored on the same four."""
+    return World.build(make_layout(name, seed))
+
+
 def validation_score(policy, n_agents: int = 5, steps: int = 500) -> dict:
     """Mean score and collisions per agent on the validation layouts, at ``validation_params``."""
     W = validation_params(policy)
     scores, coll = [], []
     for name, seed in VALIDATION_LAYOUTS:
-        world = World.build(make_layout(name, seed))
+        world = validation_world(name, seed)
         for s in (summary(t) for t in rollout(world, policy, W, n_agents=n_agents, steps=steps, seed=VALIDATION_SEED)):
             scores.append(s["score"])
             coll.append(s["collisions_per_agent"])

@@ -151,3 +151,16 @@ def test_a_cached_score_from_another_simulator_is_scored_again(tmp_path):
         cache.write_text(json.dumps(stale) + "\n")
         _, rows = select([first], cache=cache)
         assert abs(rows[0]["score"]) != 1e6 and rows[0]["simulator"] == source_digest()
+
+
+def test_validation_worlds_are_built_once_and_score_as_freshly_built_ones(tmp_path, monkeypatch):
+    name, seed = VALIDATION_LAYOUTS[0]
+    assert select_module.validation_world(name, seed) is select_module.validation_world(name, seed)
+    policy = load_policy(_checkpoint(tmp_path / "p.pt", 3))
+    validation_score(policy, steps=40)  # the shared worlds have run rollouts before
+    shared = validation_score(policy, steps=40)
+    from sim.bank import World
+    from sim.layout import make_layout
+
+    monkeypatch.setattr(select_module, "validation_world", lambda n, s: World.build(make_layout(n, s)))
+    assert validation_score(policy, steps=40) == shared
