@@ -22,9 +22,10 @@ def rollout(world: World, controller, w: np.ndarray, *, n_agents: int = 10, step
             ``(B, N, 7)`` gives each agent its own w.
         seed: one seed, or G seeds for G consecutive groups of B / G rows, each group sharing
             its own starts, waypoints and noise (G query pairs in one batch:
-            ``rollout(world, c, [w1, w2, w3, w4], seed=[s, t])``). A batched controller may round
-            differently with the batch size, so a group's trajectories match a rollout of that
-            group alone exactly only for controllers that treat each agent on its own.
+            ``rollout(world, c, [w1, w2, w3, w4], seed=[s, t])``). A group's trajectories are
+            those of a rollout of that group alone (bit for bit here, the shipped policy's
+            included), up to what a controller's batched arithmetic rounds differently with
+            the batch size.
         controller: anything with ``act(obs, w, hidden) -> (action, hidden)`` and
             ``initial_hidden(batch_shape)``.
         progress: called with the number of steps done after each step.
