@@ -4,11 +4,12 @@ from __future__ import annotations
 import logging
 import threading
 from functools import lru_cache
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
 from sim.bank import World
+from sim.env import seed_list
 from sim.rollout import rollout
 from sim.trajectory import Trajectory, overlay_series
 
@@ -58,31 +59,34 @@ class Renderer:
             return self._controller
 
     def render_pairs(self, layout: str, pairs, n_agents: int, steps: int, env_seeds,
-                     progress: Callable[[float], None] | None = None) -> list[tuple[Trajectory, Trajectory]]:
-        """Both sides of every pair, each pair from its own env seed, up to
-        :data:`PAIRS_PER_BATCH` pairs in one batched rollout (one environment step and one
-        policy call for all of them: about 4x faster than pair by pair for an iteration's 10).
-        ``progress`` gets the fraction done, at most every 5%."""
-        pairs, env_seeds = list(pairs), [int(x) for x in env_seeds]
+                     progress: Callable[[float], None] | None = None) -> Iterator[tuple[Trajectory, Trajectory]]:
+        """Both sides of every pair, in order, each pair from its own env seed, rendered in
+        batches of up to :data:`PAIRS_PER_BATCH` pairs (one environment step and one policy
+        call for the whole batch: about 4x faster than pair by pair for an iteration's 10).
+        Pairs come out batch by batch, so a caller that encodes them as they come holds one
+        batch's arrays at a time. ``progress`` gets the fraction done, about every 5%."""
+        pairs, env_seeds = list(pairs), list(env_seeds)
+        env_seeds = seed_list(env_seeds) if env_seeds else []
         if len(pairs) != len(env_seeds):
             raise ValueError(f"{len(pairs)} pairs but {len(env_seeds)} env seeds")
-        out: list[tuple[Trajectory, Trajectory]] = []
-        total, reported = len(pairs) * steps, [0.0]
+        return self._batches(layout, pairs, n_agents, steps, env_seeds, progress)
 
-        def tick(done_steps: int, start: int, size: int) -> None:
-            frac = (start * steps + size * done_steps) / max(total, 1)
-            if progress is not None and (frac - reported[0] >= 0.05 or frac >= 1.0):
-                reported[0] = frac
-                progress(frac)
-
+    def _batches(self, layout, pairs, n_agents, steps, env_seeds, progress):
+        total, reported = len(pairs) * steps, 0.0
         for start in range(0, len(pairs), PAIRS_PER_BATCH):
             chunk = pairs[start:start + PAIRS_PER_BATCH]
+
+            def tick(done_steps: int, start=start, size=len(chunk)) -> None:
+                nonlocal reported
+                frac = (start * steps + size * done_steps) / total
+                if progress is not None and (frac - reported >= 0.05 or frac >= 1.0):
+                    reported = frac
+                    progress(frac)
+
             W = np.asarray([np.asarray(w, float) for pair in chunk for w in pair])
             trajs = rollout(world_for(layout), self.controller, W, n_agents=n_agents, steps=steps,
-                            seed=env_seeds[start:start + len(chunk)],
-                            progress=lambda t, s0=start, n=len(chunk): tick(t, s0, n))
-            out += list(zip(trajs[0::2], trajs[1::2]))
-        return out
+                            seed=env_seeds[start:start + len(chunk)], progress=tick)
+            yield from zip(trajs[0::2], trajs[1::2])
 
 
 def participant_view(traj: Trajectory) -> dict:

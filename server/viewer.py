@@ -66,8 +66,9 @@ CONFIRM_S = 1.2  #: how long the vote confirmation shows before the next pair
 TRAIL_STEPS = 12  #: trail length in steps (1.8 s)
 LABEL_SLACK_M = 0.05  #: while playing, a speed label follows its robot once this far behind (each move is a message)
 MIN_IDLE = 0.2  #: the playback thread rests at least this share of a frame period, even when behind
-#: A frame later than this (an overloaded or stalled server) plays only this much time: the robots
-#: pick up where they were instead of jumping ahead unseen, and "watched" stays what was shown.
+#: A frame later than this (an overloaded or stalled server) plays only this much time: after a
+#: stall the robots pick up where they were instead of jumping ahead, so at most this much
+#: playback between two drawn frames counts as watched.
 MAX_FRAME_GAP_S = 0.5
 GAP = 3.0  #: metres between the two cafes
 CAMERA_POSITION = (15.5, -8.0, 15.0)  #: before the scene is fitted to the client's canvas

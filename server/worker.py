@@ -129,6 +129,7 @@ class Worker:
                                          int(study.settings["steps"]), seeds,
                                          progress=lambda frac: self._progress(job.id, 0.2 + 0.8 * frac))
         rows = []
+        # Encoded as each batch comes out: only the bytes of earlier batches are kept.
         for idx, ((w1, w2), (t1, t2), seed) in enumerate(zip(pairs, rendered, seeds)):
             rows.append({"index": idx, "w1": [float(x) for x in w1], "w2": [float(x) for x in w2], "seed": seed,
                          # encoded here, not in the write transaction that stores them

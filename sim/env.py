@@ -150,6 +150,14 @@ def _arc(v: np.ndarray, om: np.ndarray, taus: np.ndarray) -> np.ndarray:
     return out
 
 
+def seed_list(seed: int | Sequence[int]) -> list[int]:
+    """One integer seed, or a non-empty sequence of them (one per group of envs), as a list."""
+    arr = np.atleast_1d(np.asarray(seed))
+    if arr.ndim != 1 or arr.size == 0 or not np.issubdtype(arr.dtype, np.integer):
+        raise ValueError(f"seed must be an integer or a non-empty sequence of integers, got {seed!r}")
+    return [int(x) for x in arr]
+
+
 class NavEnv:
     """Batched environment: ``E`` environments of ``N`` agents on the layouts of a :class:`World`.
 
@@ -173,7 +181,7 @@ class NavEnv:
                  seed: int | Sequence[int] = 0, layout_sampler: Callable | None = None,
                  params_sampler: Callable | None = None, shared_episodes: bool = False):
         self.world, self.E, self.N, self.T = world, int(n_envs), int(n_agents), int(max_steps)
-        seeds = [int(x) for x in np.atleast_1d(seed)]
+        seeds = seed_list(seed)
         if len(seeds) > 1:
             if not shared_episodes:
                 raise ValueError("several seeds need shared_episodes=True (one seed per group of envs)")

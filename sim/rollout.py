@@ -7,7 +7,7 @@ import numpy as np
 
 from sim import params as P
 from sim.bank import World
-from sim.env import REWARD_PARTS, NavEnv
+from sim.env import REWARD_PARTS, NavEnv, seed_list
 from sim.trajectory import Trajectory
 
 
@@ -23,9 +23,9 @@ def rollout(world: World, controller, w: np.ndarray, *, n_agents: int = 10, step
         seed: one seed, or G seeds for G consecutive groups of B / G rows, each group sharing
             its own starts, waypoints and noise (G query pairs in one batch:
             ``rollout(world, c, [w1, w2, w3, w4], seed=[s, t])``). A group's trajectories are
-            those of a rollout of that group alone (bit for bit here, the shipped policy's
-            included), up to what a controller's batched arithmetic rounds differently with
-            the batch size.
+            those of a rollout of that group alone, bit for bit, with any controller whose
+            arithmetic does not depend on the batch (the scripted controller; the shipped
+            policy pads small batches to that end).
         controller: anything with ``act(obs, w, hidden) -> (action, hidden)`` and
             ``initial_hidden(batch_shape)``.
         progress: called with the number of steps done after each step.
@@ -38,7 +38,7 @@ def rollout(world: World, controller, w: np.ndarray, *, n_agents: int = 10, step
     if w.ndim == 2:
         w = np.repeat(w[:, None, :], n_agents, axis=1)
     B = w.shape[0]
-    seeds = [int(x) for x in np.atleast_1d(seed)]
+    seeds = seed_list(seed)
     env = NavEnv(world, n_envs=B, n_agents=n_agents, max_steps=steps + 1, seed=seeds, shared_episodes=True)
     obs = env.reset(w)
     hidden = controller.initial_hidden((B, n_agents))

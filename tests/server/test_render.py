@@ -26,7 +26,7 @@ def _pairs(n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
 def test_pairs_rendered_together_are_the_pairs_rendered_alone(renderer, monkeypatch):
     monkeypatch.setattr(render, "PAIRS_PER_BATCH", 2)  # 5 pairs: batches of 2, 2 and 1
     pairs, seeds = _pairs(5), [11, 12, 13, 14, 10_000_019]
-    together = renderer.render_pairs("cafe", pairs, AGENTS, STEPS, seeds)
+    together = list(renderer.render_pairs("cafe", pairs, AGENTS, STEPS, seeds))
     assert len(together) == 5
     for (w1, w2), seed, (t1, t2) in zip(pairs, seeds, together):
         # Both sides of a pair: one env seed, the same starts and waypoints, their own w.
@@ -35,14 +35,12 @@ def test_pairs_rendered_together_are_the_pairs_rendered_alone(renderer, monkeypa
         np.testing.assert_array_equal(t1.waypoints[0], t2.waypoints[0])
         np.testing.assert_array_equal(t1.w[0], w1)
         np.testing.assert_array_equal(t2.w[0], w2)
-        alone = renderer.render_pairs("cafe", [(w1, w2)], AGENTS, STEPS, [seed])[0]
+        (alone,) = renderer.render_pairs("cafe", [(w1, w2)], AGENTS, STEPS, [seed])
         for a, b in zip(alone, (t1, t2)):
-            # What the seed decides is the same exactly; the motion too on this machine, but a
-            # CPU's matrix kernels may round differently with the batch size, so within 1e-6.
-            np.testing.assert_array_equal(a.poses[0], b.poses[0])
-            np.testing.assert_array_equal(a.waypoints[0], b.waypoints[0])
-            for name in ("poses", "v", "omega", "parts", "t_social"):
-                np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-6, err_msg=name)
+            # Bit for bit: the policy pads small batches so that its rounding never depends
+            # on what else is in the rollout (policies.policy.MIN_ACT_ROWS).
+            for name in ("poses", "v", "omega", "parts", "stop", "collision", "t_social", "waypoints"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     starts = [t1.poses[0] for t1, _ in together]
     assert all(not np.allclose(starts[i], starts[j]) for i in range(5) for j in range(i))
 
@@ -50,13 +48,18 @@ def test_pairs_rendered_together_are_the_pairs_rendered_alone(renderer, monkeypa
 def test_progress_rises_to_one_in_few_reports(renderer, monkeypatch):
     monkeypatch.setattr(render, "PAIRS_PER_BATCH", 2)
     seen: list[float] = []
-    renderer.render_pairs("cafe", _pairs(3, seed=1), AGENTS, STEPS, [1, 2, 3], progress=seen.append)
+    out = renderer.render_pairs("cafe", _pairs(3, seed=1), AGENTS, STEPS, [1, 2, 3], progress=seen.append)
+    assert seen == []  # nothing is rendered before the pairs are asked for
+    assert len(list(out)) == 3
     assert seen[-1] == pytest.approx(1.0)
     assert all(b > a for a, b in zip(seen, seen[1:]))
     assert 10 <= len(seen) <= 21  # about every 5% of the work, not every step (each is a write)
 
 
 def test_seeds_must_match_pairs(renderer):
+    # Refused when called, not later when the pairs are read.
     with pytest.raises(ValueError, match="2 pairs but 1 env seeds"):
         renderer.render_pairs("cafe", _pairs(2), AGENTS, STEPS, [1])
-    assert renderer.render_pairs("cafe", [], AGENTS, STEPS, []) == []
+    with pytest.raises(ValueError, match="integer"):
+        renderer.render_pairs("cafe", _pairs(2), AGENTS, STEPS, [1.5, 2.5])
+    assert list(renderer.render_pairs("cafe", [], AGENTS, STEPS, [])) == []

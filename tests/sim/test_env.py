@@ -165,6 +165,8 @@ def test_groups_of_envs_share_starts_and_noise_within_but_not_across(cafe_world)
     ({"n_envs": 4, "seed": [1, 2]}, "shared_episodes"),
     ({"n_envs": 3, "seed": [1, 2], "shared_episodes": True}, "equal groups"),
     ({"n_envs": 2, "seed": [1, 2], "shared_episodes": True, "params_sampler": lambda rng, n: None}, "keep"),
+    ({"n_envs": 2, "seed": [1.5, 2.5], "shared_episodes": True}, "integer"),
+    ({"n_envs": 2, "seed": [], "shared_episodes": True}, "non-empty"),
 ])
 def test_groups_of_envs_refuse_what_they_cannot_share(cafe_world, kwargs, message):
     with pytest.raises(ValueError, match=message):

@@ -59,11 +59,8 @@ def test_groups_with_their_own_seeds_run_as_their_own_rollouts(cafe_world):
         alone = rollout(cafe_world, ScriptedController(), W[2 * g:2 * g + 2], n_agents=10, steps=STEPS, seed=s)
         for tr, single in zip(batched[2 * g:2 * g + 2], alone):
             assert tr.env_seed == s
-            np.testing.assert_array_equal(tr.poses[0], single.poses[0])
-            for name in ("stop", "collision", "waypoints"):
+            for name in ("poses", "v", "omega", "parts", "stop", "collision", "t_social", "waypoints"):
                 np.testing.assert_array_equal(getattr(tr, name), getattr(single, name))
-            for name in ("poses", "v", "omega", "parts", "t_social"):
-                np.testing.assert_allclose(getattr(tr, name), getattr(single, name), rtol=0, atol=1e-9)
     # The groups really differ: their own starts, not the first group's.
     assert not np.allclose(batched[0].poses[0], batched[2].poses[0])
     assert not np.allclose(batched[2].poses[0], batched[4].poses[0])
