@@ -191,9 +191,7 @@ class NavEnv:
                 raise ValueError("groups of envs with their own seeds keep their layout and w")
         streams = [np.random.SeedSequence(x).spawn(4) for x in seeds]
         self.noise_rngs = [np.random.default_rng(st[0]) for st in streams]
-        self.noise_rng = self.noise_rngs[0]
-        self._reset_seeds = streams[0][1]
-        self._group_entropy = [st[1].entropy for st in streams]
+        self._group_entropy = [st[1].entropy for st in streams]  #: of each group's reset stream
         self.param_rng = np.random.default_rng(streams[0][2])
         self.layout_rng = np.random.default_rng(streams[0][3])
         self.layout_sampler = layout_sampler
@@ -230,7 +228,7 @@ class NavEnv:
         world = self.world
         for e in envs:  # episode starts only, never inside the step's hot path
             stream = 0 if self.shared else int(e)
-            entropy = self._group_entropy[e // self._group_size] if self.shared else self._reset_seeds.entropy
+            entropy = self._group_entropy[e // self._group_size if self.shared else 0]
             rng = np.random.default_rng([entropy, stream, int(self.episode[e])])
             self.episode[e] += 1
             if self.layout_sampler is not None:
