@@ -18,7 +18,7 @@ def _settings(**overrides):
 def serve(
     host: Optional[str] = typer.Option(None, "--host", help="API host (PREFNAV_HOST, default 127.0.0.1)."),
     port: Optional[int] = typer.Option(None, "--port", help="API port (PREFNAV_PORT, default 8000)."),
-    demo: bool = typer.Option(False, "--demo", help="Create a demo study (5 participants) if there is none."),
+    demo: bool = typer.Option(False, "--demo", help="Create a demo study (5 participants, rounds open by themselves) if there is none."),
 ):
     """Run the study server: migrations, REST API, background worker."""
     import uvicorn
@@ -38,10 +38,14 @@ def serve(
     if demo:
         with app_.state.db.session() as s:
             if s.scalars(select(Study)).first() is None:
-                study, tokens = create_study(s, "demo: cafe drink delivery", ["alice", "bob", "carol", "dave", "erin"])
-                typer.echo(f"demo study {study.id} created; participant links:")
+                # auto_advance: a newcomer who opens a link sees pairs without first finding the
+                # dashboard's "Start iteration" (a real study leaves that to the experimenter).
+                study, tokens = create_study(s, "demo: cafe drink delivery", ["alice", "bob", "carol", "dave", "erin"],
+                                             auto_advance=True)
+                typer.echo(f"demo study {study.id} created (each round opens by itself once rendered); participant links:")
                 for name, tok in tokens:
                     typer.echo(f"  {name:>6}: {settings.base_url}/p/{tok}")
+    typer.echo(f"prefnav: experimenter dashboard on {settings.base_url}/dashboard (log in with the admin token)")
     source = "PREFNAV_ADMIN_TOKEN" if settings.admin_token else (
         "printed above (first start)" if app_.state.admin_token_generated else "generated at first start (only its hash is stored; set PREFNAV_ADMIN_TOKEN to replace it)")
     typer.echo(f"prefnav: API on {settings.base_url}/api (docs {settings.base_url}/docs); admin token: {source}; "

@@ -169,17 +169,23 @@ def next_for(session: Session, participant: Participant) -> dict:
     shown is then stamped by :func:`mark_shown` in a write session."""
     study = get_study(session, participant.study_id)  # this session's view, not the caller's
     if study.state == "done":
-        return {"status": "done", "message": "Done, thank you! All judgements of this study are in."}
+        return {"status": "done", "title": "Done, thank you!", "message": "Done, thank you! All judgements of this study are in."}
     cond = _open_queries(study)
     if cond is None:
-        return {"status": "waiting", "message": "Waiting for the next round; this page updates by itself."}
+        if study.state == "draft":  # before iteration 1: no round has ever been open
+            return {"status": "waiting", "title": "Not started yet",
+                    "message": "This study has not started yet; the experimenter starts it. "
+                               "This page updates by itself when it does."}
+        return {"status": "waiting", "title": "Waiting for the next round",
+                "message": "Waiting for the next round; this page updates by itself."}
     # The votes come in one more SELECT, not one lazy load per query.
     mine = session.scalars(select(Query).options(selectinload(Query.vote))
                            .where(Query.study_id == study.id, Query.participant_id == participant.id, *cond)
                            .order_by(Query.index)).all()
     pending = [q for q in mine if q.vote is None]
     if not pending:
-        return {"status": "waiting", "message": "Thank you! Waiting for the others to finish this round."}
+        return {"status": "waiting", "title": "Waiting for the next round",
+                "message": "Thank you! Waiting for the others to finish this round."}
     q = pending[0]
     return {"status": "pair", "query": q, "pair_number": len(mine) - len(pending) + 1, "pairs_this_round": len(mine),
             "kind": q.kind, "iteration": q.iteration, "watch_to_vote": bool(study.settings.get("watch_to_vote", True))}

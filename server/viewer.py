@@ -494,7 +494,7 @@ class StudyViewer:
                 self._clear_pair(sess)
                 sess.mode = nxt["status"]
                 done = nxt["status"] == "done"
-                sess.gui["status"].content = ("### Done, thank you!" if done else "### Waiting for the next round") + self._saved_line(sess)
+                sess.gui["status"].content = f"### {nxt['title']}" + self._saved_line(sess)
                 self._set_visible(sess, False, nxt["message"] + ("" if done else "\n\nYou can keep this page open."))
                 return
             q = nxt["query"]

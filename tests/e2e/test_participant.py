@@ -108,3 +108,19 @@ def test_participant_plays_votes_resumes_and_waits(browser, e2e_server, study, a
     ctx.close()
     assert missing == []
     assert p1["token"] not in e2e_server.log() and p2["token"] not in e2e_server.log()
+
+
+def test_participant_of_a_study_not_started_is_told_so(browser, e2e_server):
+    from playwright.sync_api import expect
+
+    body = {"name": "Not started (e2e)", "participants": ["q1"], "steps": 20, "agents": 2, "iterations": 1,
+            "pairs_per_participant": 2, "optimizer": E2E_OPTIMIZER}
+    created = httpx.post(e2e_server.url + "/api/studies", json=body, headers=admin_headers(), timeout=30).json()
+    ctx = browser.new_context(viewport={"width": 1200, "height": 800})
+    page = ctx.new_page()
+    page.goto(created["participants"][0]["url"])
+    page.click("#start")
+    viewer = page.frame_locator("#viewer")
+    expect(viewer.get_by_role("heading", name="Not started yet")).to_be_visible(timeout=30_000)
+    expect(viewer.get_by_text("This study has not started yet")).to_be_visible()
+    ctx.close()

@@ -33,7 +33,8 @@ def test_full_study_two_iterations_and_validation(server, admin):
     assert len({p["token"] for p in created["participants"]}) == 5
 
     # Participants wait until the experimenter starts the iteration.
-    assert httpx.get(url + "/api/me/next", headers=bearer(tokens[0])).json()["status"] == "waiting"
+    before = httpx.get(url + "/api/me/next", headers=bearer(tokens[0])).json()
+    assert before["status"] == "waiting" and "has not started yet" in before["message"], before
     wait_for(url, sid, lambda s: s["prepared"] >= 1)
     assert httpx.get(f"{url}/api/studies/{sid}/summary", headers=admin).json()["preferences_fitted"] == 0
     r = httpx.post(f"{url}/api/studies/{sid}/iterations", headers=admin)
