@@ -234,9 +234,17 @@ class PairProgress:
 # ---------------------------------------------------------------- formatting
 
 def _num(x: float, digits: int = 1) -> str:
-    """``-1234.5 -> '−1,235'``: thousands separated, one decimal below 100, a real minus sign."""
+    """``-1234.5 -> '−1,235'``: thousands separated, one decimal below 100, a real minus sign;
+    a value that rounds to zero reads ``0.0``, never ``−0.0`` (a robot at rest is not reversing)."""
     s = f"{x:,.0f}" if abs(x) >= 100 else f"{x:.{digits}f}"
+    if s.startswith("-") and not s.strip("-0.,"):
+        s = s[1:]
     return s.replace("-", "−")
+
+
+def speed_text(v: float, digits: int = 1) -> str:
+    """A speed label: ``'0.8 m/s'``, ``'−0.3 m/s'`` when reversing."""
+    return f"{_num(v, digits)} m/s"
 
 
 def numbers_at(side: SideData, k: int) -> dict[str, str]:
@@ -249,7 +257,7 @@ def numbers_at(side: SideData, k: int) -> dict[str, str]:
     t_min = float(side.t_social[k].min())
     t_txt = f"≥ {T_SOCIAL_MAX:.0f} s" if t_min >= T_SOCIAL_MAX - 1e-6 else f"{t_min:.1f} s"
     return {
-        "speed": f"{float(side.v[k].mean()):.2f} m/s",
+        "speed": speed_text(float(side.v[k].mean()), 2),
         "r_stop": _num(-stopped, 0) + (f" ({stopped} stopped)" if stopped else ""),
         "t_social": t_txt,
         "cum_waypointDist": _num(float(side.cum["cum_waypointDist"][k]), 1),
@@ -767,7 +775,7 @@ class StudyViewer:
         for side, sd in pair.sides.items():
             kk = min(max(k, 0), sd.steps - 1)
             for i, lab in enumerate(sess.scene["labels"][side]):
-                text = "" if k < 0 else f"{sd.v[kk, i]:.1f} m/s"
+                text = "" if k < 0 else speed_text(float(sd.v[kk, i]))
                 if lab.text != text:
                     lab.text = text
         if pair.query_id is not None and not sess.can_vote and not sess.voting:

@@ -12,8 +12,9 @@ import time
 from pathlib import Path
 
 import httpx
+import pytest
 
-from tests.server.conftest import bearer, free_port
+from tests.server.conftest import POSTGRES_URL, bearer, free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 LINK = re.compile(r"^\s*(\w+): (http://\S+)/p/(\S+)$", re.M)
@@ -75,6 +76,7 @@ def _first_pair(url: str, token: str, timeout: float = 120.0) -> dict:
         time.sleep(0.5)
 
 
+@pytest.mark.skipif(bool(POSTGRES_URL), reason="the demo runs on the embedded SQLite default: the SQLite pass covers it")
 def test_demo_links_lead_to_pairs_and_a_restart_keeps_the_one_study(tmp_path):
     port = free_port()
     server = DemoServer(tmp_path, port)

@@ -15,7 +15,7 @@ viser = pytest.importorskip("viser")
 websockets = pytest.importorskip("websockets")
 
 from server.pages import MaskTokens, mask  # noqa: E402
-from server.viewer import (VISER_VERSION, Route, SideData, _extrude, cafe_meshes, numbers_at,  # noqa: E402
+from server.viewer import (VISER_VERSION, Route, SideData, _extrude, cafe_meshes, numbers_at, speed_text,  # noqa: E402
                            parse_route, websocket_path)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -110,6 +110,16 @@ def test_numbers_read_well():
     assert numbers_at(s, 0)["t_social"] == "≥ 4 s"
     assert numbers_at(s, 3)["cum_waypointDist"] == "2,346"
     assert numbers_at(s, 99) == numbers_at(s, 3)
+
+
+def test_values_that_round_to_zero_have_no_minus_sign():
+    assert speed_text(-0.04) == "0.0 m/s" and speed_text(-0.004, 2) == "0.00 m/s"
+    assert speed_text(-0.3) == "−0.3 m/s" and speed_text(0.84) == "0.8 m/s"
+    s = _side()
+    s.v[:] = -0.001
+    s.cum["cum_socialTimeScore"][:] = -0.02
+    n = numbers_at(s, 2)
+    assert n["speed"] == "0.00 m/s" and n["cum_socialTimeScore"] == "0.0"
 
 
 def test_tokens_are_masked_in_access_logs():
