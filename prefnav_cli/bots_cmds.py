@@ -69,12 +69,68 @@ def read_tokens(links: Path | None, tokens: str | None, study: int | None) -> li
     return out
 
 
+class BotsError(RuntimeError):
+    """A run that cannot go on: the server unreachable or answering with an error."""
+
+
+class BotsInputError(BotsError):
+    """A token, study or URL given to the bots that the server refuses; ``option`` names it."""
+
+    def __init__(self, message: str, option: str):
+        super().__init__(message)
+        self.option = option
+
+
+def _detail(r) -> str:
+    try:
+        return str(r.json().get("detail", r.text))
+    except ValueError:
+        return r.text[:200]
+
+
+def _checked(r, what: str):
+    """``r`` if it succeeded, else a :class:`BotsError` saying what was asked and the answer."""
+    if r.is_success:
+        return r
+    raise BotsError(f"{what}: HTTP {r.status_code} {_detail(r)}")
+
+
+def preflight(http, tokens: list[str], *, study: int | None, admin: dict, drive: bool) -> None:
+    """Check the server, every token and (for ``--drive``) the study and admin token before any
+    vote, so that a typo stops the run before some bots have voted and others not."""
+    import httpx
+
+    try:
+        http.get("/api/health")
+    except httpx.TransportError as exc:
+        raise BotsInputError(f"cannot reach the server at {http.base_url} ({exc}); is `prefnav serve` running?",
+                             "--url") from None
+    for i, tok in enumerate(tokens, 1):
+        r = http.get("/api/me/next", headers={"Authorization": f"Bearer {tok}"})
+        if r.status_code in (401, 403):
+            raise BotsInputError(f"participant token {i} of {len(tokens)} is refused: {_detail(r)}",
+                                 "--tokens/--links")
+        _checked(r, f"GET /api/me/next with token {i}")
+    if drive:
+        r = http.get(f"/api/studies/{study}", headers=admin)
+        if r.status_code in (401, 403):
+            raise BotsInputError(f"the admin token is refused: {_detail(r)}", "--admin-token")
+        if r.status_code == 404:
+            raise BotsInputError(f"no study {study} on {http.base_url}", "--study")
+        _checked(r, f"GET /api/studies/{study}")
+
+
 def run_bots(url: str, tokens: list[str], utility: str, *, study: int | None = None, noise: float = 0.3,
              admin_token: str | None = None, drive: bool = False, until: str = "done", seed: int = 0,
              poll_s: float = 0.5, timeout_s: float = 3600.0, echo: Callable[[str], None] = print) -> dict:
     """Vote with every token until the study is done (or, ``until="round"``, no bot has a pair).
 
     Returns counts: ``votes``, ``A``, ``B`` and ``rounds`` (iterations/validation started).
+
+    Raises:
+        BotsInputError: before any vote, for an unreachable server, a refused token, or (with
+            ``drive``) an unknown study or refused admin token.
+        BotsError: the server failed a request during the run (the message has its answer).
     """
     import httpx
 
@@ -87,55 +143,63 @@ def run_bots(url: str, tokens: list[str], utility: str, *, study: int | None = N
     deadline = time.monotonic() + timeout_s
     admin = {"Authorization": f"Bearer {admin_token}"} if admin_token else {}
     with httpx.Client(base_url=url.rstrip("/"), timeout=30) as http:
-        while time.monotonic() < deadline:
-            voted = 0
-            done = 0
-            for tok in tokens:
-                auth = {"Authorization": f"Bearer {tok}"}
-                nxt = http.get("/api/me/next", headers=auth)
-                nxt.raise_for_status()
-                body = nxt.json()
-                if body["status"] == "done":
-                    done += 1
-                    continue
-                if body["status"] != "pair":
-                    continue
-                choice = choose(body, utility, noise, rng)
-                r = http.post("/api/me/votes", headers=auth,
-                              json={"query_id": body["query_id"], "choice": choice, "request_id": f"bot-{uuid.uuid4()}"})
-                if r.status_code == 409:  # answered meanwhile (another tab, another bot run)
-                    continue
-                r.raise_for_status()
-                voted += 1
-                stats["votes"] += 1
-                stats[choice] += 1
-            if voted:
-                echo(f"bots: {voted} votes ({stats['votes']} in all)")
-                continue
-            if done == len(tokens):
-                break
-            if drive:
-                st = http.get(f"/api/studies/{study}", headers=admin)
-                st.raise_for_status()
-                st = st.json()
-                if st["job"] and st["job"]["status"] == "failed":
-                    raise RuntimeError(f"study {study}: job failed: {st['job']['error']}")
-                if st["state"] == "done":
-                    break
-                path = {"start_iteration": "iterations", "start_validation": "validation"}.get(st["next_action"])
-                if path:
-                    r = http.post(f"/api/studies/{study}/{path}", headers=admin)
-                    if r.status_code != 409:  # 409: someone else moved it first
-                        r.raise_for_status()
-                        stats["rounds"] += 1
-                        echo(f"bots: started {'iteration ' + str(st['iteration'] + 1) if path == 'iterations' else 'the validation'}")
-                    continue
-            elif until == "round":
-                break
-            time.sleep(poll_s)
-        else:
-            raise TimeoutError(f"bots: not finished after {timeout_s:.0f} s ({stats})")
+        preflight(http, tokens, study=study, admin=admin, drive=drive)
+        try:
+            _vote_until_done(http, tokens, utility, stats, rng, study=study, noise=noise, admin=admin, drive=drive,
+                             until=until, poll_s=poll_s, deadline=deadline, timeout_s=timeout_s, echo=echo)
+        except httpx.TransportError as exc:
+            raise BotsError(f"lost the server at {http.base_url} after {stats['votes']} votes ({exc})") from None
     return stats
+
+
+def _vote_until_done(http, tokens, utility, stats, rng, *, study, noise, admin, drive, until, poll_s, deadline,
+                     timeout_s, echo) -> None:
+    """The bots' loop: each pass, every bot with a pair votes; with ``drive`` an idle pass moves
+    the study on. Counts go into ``stats``."""
+    while time.monotonic() < deadline:
+        voted = 0
+        done = 0
+        for tok in tokens:
+            auth = {"Authorization": f"Bearer {tok}"}
+            body = _checked(http.get("/api/me/next", headers=auth), "GET /api/me/next").json()
+            if body["status"] == "done":
+                done += 1
+                continue
+            if body["status"] != "pair":
+                continue
+            choice = choose(body, utility, noise, rng)
+            r = http.post("/api/me/votes", headers=auth,
+                          json={"query_id": body["query_id"], "choice": choice, "request_id": f"bot-{uuid.uuid4()}"})
+            if r.status_code == 409:  # answered meanwhile (another tab, another bot run)
+                continue
+            _checked(r, f"POST /api/me/votes (query {body['query_id']})")
+            voted += 1
+            stats["votes"] += 1
+            stats[choice] += 1
+        if voted:
+            echo(f"bots: {voted} votes ({stats['votes']} in all)")
+            continue
+        if done == len(tokens):
+            break
+        if drive:
+            st = _checked(http.get(f"/api/studies/{study}", headers=admin), f"GET /api/studies/{study}").json()
+            if st["job"] and st["job"]["status"] == "failed":
+                raise BotsError(f"study {study}: job failed: {st['job']['error']}")
+            if st["state"] == "done":
+                break
+            path = {"start_iteration": "iterations", "start_validation": "validation"}.get(st["next_action"])
+            if path:
+                r = http.post(f"/api/studies/{study}/{path}", headers=admin)
+                if r.status_code != 409:  # 409: someone else moved it first
+                    _checked(r, f"POST /api/studies/{study}/{path}")
+                    stats["rounds"] += 1
+                    echo(f"bots: started {'iteration ' + str(st['iteration'] + 1) if path == 'iterations' else 'the validation'}")
+                continue
+        elif until == "round":
+            break
+        time.sleep(poll_s)
+    else:
+        raise TimeoutError(f"bots: not finished after {timeout_s:.0f} s ({stats})")
 
 
 @app.command("bots")
@@ -168,6 +232,12 @@ def bots(
         url = os.environ.get("PREFNAV_PUBLIC_URL") or Settings().base_url
     toks = read_tokens(links, tokens, study)
     typer.echo(f"bots: {len(toks)} participants of study {study}, utility {utility}, noise {noise}, server {url}")
-    stats = run_bots(url, toks, utility, study=study, noise=noise, admin_token=admin_token, drive=drive,
-                     until=until, seed=seed, timeout_s=timeout, echo=typer.echo)
+    try:
+        stats = run_bots(url, toks, utility, study=study, noise=noise, admin_token=admin_token, drive=drive,
+                         until=until, seed=seed, timeout_s=timeout, echo=typer.echo)
+    except BotsInputError as exc:
+        raise typer.BadParameter(str(exc), param_hint=exc.option) from None
+    except (BotsError, TimeoutError) as exc:
+        typer.echo(f"prefnav bots: {exc}", err=True)
+        raise typer.Exit(1) from None
     typer.echo(json.dumps({"study": study, "utility": utility, **stats}))

@@ -1,0 +1,52 @@
+"""`prefnav bots` refuses what the server refuses before any bot votes: a bad participant token
+among good ones, an unreachable server, an unknown study or a wrong admin token for --drive, each
+with a message naming the option (exit code 2), not a traceback; and a full round still runs."""
+from __future__ import annotations
+
+import json
+
+import httpx
+from typer.testing import CliRunner
+
+from prefnav_cli import bots_cmds
+from tests.server.conftest import ADMIN, create_study, free_port, wait_for
+
+
+def _bots(*args: str):
+    return CliRunner().invoke(bots_cmds.app, ["--utility", "cafe", "--timeout", "120", *args])
+
+
+def _votes(url: str, sid: int) -> list:
+    return httpx.get(f"{url}/api/studies/{sid}/export", headers={"Authorization": f"Bearer {ADMIN}"},
+                     timeout=30).json()["votes"]
+
+
+def test_bad_input_is_refused_before_any_vote_and_a_good_round_runs(server, admin):
+    url = server.url
+    created = create_study(url, ["p1", "p2"], iterations=1)
+    sid = created["id"]
+    tokens = ",".join(p["token"] for p in created["participants"])
+    wait_for(url, sid, lambda s: s["prepared"] >= 1)
+    assert httpx.post(f"{url}/api/studies/{sid}/iterations", headers=admin).status_code == 200
+
+    bad_token = _bots("--study", str(sid), "--url", url, "--tokens", tokens + ",not-a-token")
+    assert bad_token.exit_code == 2, bad_token.output
+    assert "--tokens/--links" in bad_token.output and "token 3 of 3 is refused" in bad_token.output
+    assert "Traceback" not in bad_token.output
+    assert _votes(url, sid) == []  # the two good bots did not vote before the third was refused
+
+    nowhere = _bots("--study", str(sid), "--url", f"http://127.0.0.1:{free_port()}", "--tokens", tokens)
+    assert nowhere.exit_code == 2 and "--url" in nowhere.output and "cannot reach the server" in nowhere.output
+
+    no_study = _bots("--study", "999", "--url", url, "--tokens", tokens, "--drive", "--admin-token", ADMIN)
+    assert no_study.exit_code == 2 and "--study" in no_study.output and "no study 999" in no_study.output
+
+    wrong_admin = _bots("--study", str(sid), "--url", url, "--tokens", tokens, "--drive", "--admin-token", "nope")
+    assert wrong_admin.exit_code == 2 and "--admin-token" in wrong_admin.output
+    assert _votes(url, sid) == []
+
+    ok = _bots("--study", str(sid), "--url", url, "--tokens", tokens, "--until", "round")
+    assert ok.exit_code == 0, ok.output
+    stats = json.loads(ok.output.strip().splitlines()[-1])
+    per = httpx.get(f"{url}/api/studies/{sid}", headers=admin, timeout=30).json()["settings"]["pairs_per_participant"]
+    assert stats["votes"] == 2 * per == len(_votes(url, sid))
