@@ -5,9 +5,10 @@ For every metric x environment x trial x method (a *cell*), a query strategy
 :class:`~preference.oracle.MetricOracle`:
 
 1. the strategy proposes ``n_query`` pairs;
-2. both sides of all pairs are rendered in one batched rollout with one env seed
-   (:func:`query_seed`; the same seed for every method and metric at that trial and
-   iteration), 5 agents, 500 steps; the oracle prefers the higher metric;
+2. both sides of all pairs are rendered in one batched rollout, 5 agents, 500 steps, with one
+   env seed (:func:`query_seed`), or with ``pair_seeds`` one per pair
+   (:func:`pair_query_seeds`); the same seeds for every method and metric at that trial and
+   iteration; the oracle prefers the higher metric;
 3. the strategy records the judgements and updates itself (``advance``; timed as the
    method's compute per iteration, together with ``propose``);
 4. its top-``top_k`` parameters (top-1 = the w it would return) are scored on *fresh* seeds
@@ -77,6 +78,11 @@ class ExperimentConfig:
     """L2 penalty of random search's Bradley-Terry MLE (ours)."""
     gp_candidates: int = 200
     """Uniform candidates per top-mean point in PairwiseGP's EUBO search (ours)."""
+    pair_seeds: bool = False
+    """True: every pair of an iteration is rendered from its own env seed
+    (:func:`pair_query_seeds`), as the study server renders a round; False: all pairs of an
+    iteration share one (:func:`query_seed`), as the committed runs were made. Either way both
+    sides of a pair share theirs (SPEC §8)."""
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -91,6 +97,10 @@ class ExperimentConfig:
             raise ValueError(f"n_query must be >= 2, got {self.n_query}")
         if self.iterations >= 1000:
             raise ValueError("iterations must be < 1000 (query seeds are 1000 * trial + iteration)")
+        if self.pair_seeds and self.n_query >= 1000:
+            raise ValueError("n_query must be < 1000 with pair_seeds (see pair_query_seeds)")
+        if not isinstance(self.pair_seeds, bool):
+            raise ValueError(f"pair_seeds must be a boolean, got {self.pair_seeds!r}")
         if not self.random_l2 > 0:
             raise ValueError(f"random_l2 must be > 0, got {self.random_l2}")
         # Fail here, not in the middle of a run, on what PreferenceConfig rejects.
@@ -106,12 +116,29 @@ class ExperimentConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "ExperimentConfig":
+        """The config of a stored ``run.json``; a key it predates takes its default (the
+        behaviour of the code that wrote it)."""
         return cls(**data)
+
+    def query_seeds(self, trial: int, iteration: int):
+        """The env seed(s) of one iteration's queries: one int shared by all pairs, or with
+        ``pair_seeds`` one per pair."""
+        if self.pair_seeds:
+            return pair_query_seeds(trial, iteration, self.n_query)
+        return query_seed(trial, iteration)
 
 
 def query_seed(trial: int, iteration: int) -> int:
     """Env seed of all queries of one iteration of one trial."""
     return 1000 * int(trial) + int(iteration)
+
+
+def pair_query_seeds(trial: int, iteration: int, n: int) -> list[int]:
+    """One env seed per pair of one iteration (``pair_seeds``): ``10_000_000 * (trial + 1) +
+    1000 * iteration + j``, disjoint across trials, iterations and pairs, and from every
+    :func:`query_seed` and :func:`eval_seeds` (all below 10,000,000)."""
+    base = 10_000_000 * (int(trial) + 1) + 1000 * int(iteration)
+    return [base + j for j in range(int(n))]
 
 
 def eval_seeds(trial: int, n: int) -> list[int]:
@@ -176,7 +203,7 @@ def run_trial(method: str, metric: str, renderer: PairRenderer, evaluator: Metri
         t_propose = time.perf_counter() - t0
         t0 = time.perf_counter()
         tie_rng = np.random.default_rng([int(trial), it, 0x71E])
-        win, lose, _ = renderer.judge(oracle, pairs, query_seed(trial, it), rng=tie_rng)
+        win, lose, _ = renderer.judge(oracle, pairs, config.query_seeds(trial, it), rng=tie_rng)
         t_query = time.perf_counter() - t0
         strategy.record(win, lose)
         queries += len(win)
@@ -202,7 +229,7 @@ def run_trial(method: str, metric: str, renderer: PairRenderer, evaluator: Metri
             progress(1)
     cell = {"format": CELL_FORMAT, "version": VERSION, "metric": metric, "env": env or renderer.layout,
             "trial": int(trial), "method": method, "query_seeds":
-                [query_seed(trial, it) for it in range(config.iterations)],
+                [config.query_seeds(trial, it) for it in range(config.iterations)],
             "eval_seeds": list(evaluator.seeds), "iterations": rows}
     if method == "alg2":
         cell["model"] = pref.to_dict()
@@ -263,7 +290,11 @@ def check_run(out_dir, config: ExperimentConfig, controller_id: dict) -> None:
             "controller": controller_id}
     if run_file.is_file():
         theirs = json.loads(run_file.read_text())
-        if theirs.get("config") != mine["config"] or theirs.get("controller") != mine["controller"]:
+        try:  # a folder from before a config key was added ran with that key's default
+            their_config = ExperimentConfig.from_dict(theirs.get("config") or {}).to_dict()
+        except (TypeError, ValueError):
+            their_config = theirs.get("config")
+        if their_config != mine["config"] or theirs.get("controller") != mine["controller"]:
             raise ExperimentMismatch(
                 f"{out} holds results of another run ({other_simulator(theirs.get('controller'), controller_id)}"
                 f"config {theirs.get('config')}, controller {theirs.get('controller')}); use another output "

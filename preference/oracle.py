@@ -216,16 +216,27 @@ class PairRenderer:
         return rollout(self.world, self.controller, W, n_agents=self.n_agents, steps=self.steps,
                        seed=int(seed))
 
-    def render_pairs(self, pairs, seed: int) -> list[tuple[Trajectory, Trajectory]]:
-        """Both sides of every pair ``(w1, w2)`` from the one env seed, in one batched rollout."""
+    def render_pairs(self, pairs, seed) -> list[tuple[Trajectory, Trajectory]]:
+        """Both sides of every pair ``(w1, w2)`` in one batched rollout: all from the one env
+        seed ``seed``, or, when ``seed`` is a list of one seed per pair, each pair from its own
+        (the two sides of a pair always share starts, waypoints and noise)."""
         w1, w2 = _split_pairs(pairs)
-        trajs = self.render(np.concatenate([w1, w2]), seed)
         n = len(w1)
-        return list(zip(trajs[:n], trajs[n:]))
+        if np.ndim(seed) == 0:
+            trajs = self.render(np.concatenate([w1, w2]), seed)
+            return list(zip(trajs[:n], trajs[n:]))
+        seeds = [int(s) for s in seed]
+        if len(seeds) != n:
+            raise ValueError(f"{len(seeds)} seeds for {n} pairs: give one seed, or one per pair")
+        # Pair i is rows 2i and 2i + 1: rollout's group i of two environments, seeded seeds[i].
+        W = np.stack([w1, w2], axis=1).reshape(2 * n, -1)
+        trajs = rollout(self.world, self.controller, check_params(W, what="W"), n_agents=self.n_agents,
+                        steps=self.steps, seed=seeds)
+        return list(zip(trajs[0::2], trajs[1::2]))
 
-    def judge(self, judge, pairs, seed: int, rng: np.random.Generator | None = None,
+    def judge(self, judge, pairs, seed, rng: np.random.Generator | None = None,
               temperature: float | None = None):
-        """Render ``pairs`` (one seed) and let ``judge`` choose.
+        """Render ``pairs`` (one seed, or one per pair: :meth:`render_pairs`) and let ``judge`` choose.
 
         Returns:
             ``(w_win, w_lose, first_won)``: ``(n, 7)``, ``(n, 7)`` and ``(n,)`` bool.

@@ -103,6 +103,9 @@ def oracle(
     steps: Annotated[int, typer.Option("--steps", min=1, help="Steps per trajectory (SPEC §8: 500).")] = 500,
     eval_seeds: Annotated[int, typer.Option("--eval-seeds", min=1,
                                             help="Fresh env seeds each evaluated w is scored on.")] = 3,
+    pair_seeds: Annotated[bool, typer.Option(
+        "--pair-seeds", help="Render every query pair from its own env seed (as the study server does); "
+                             "default: one seed for all pairs of an iteration.")] = False,
     threads: Annotated[int, typer.Option("--threads", min=1, help="torch threads.")] = 1,
     report_only: Annotated[bool, typer.Option("--report-only",
                                               help="Only rebuild results.json/table.md/figure.png from OUT/cells.")] = False,
@@ -130,7 +133,7 @@ def oracle(
     try:
         config = ExperimentConfig(iterations=iterations, n_query=n_query, n_update=n_update,
                                   n_sample=max(n_sample, n_query), n_forward=n_forward,
-                                  n_agents=agents, steps=steps, eval_seeds=eval_seeds)
+                                  n_agents=agents, steps=steps, eval_seeds=eval_seeds, pair_seeds=pair_seeds)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="the budget options") from None
 

@@ -124,6 +124,23 @@ def test_both_sides_share_the_env_seed_and_the_oracle_judges_those_trajectories(
         np.testing.assert_array_equal(lo, w2 if f else w1)
 
 
+def test_pairs_with_their_own_seeds_render_as_each_pair_alone(renderer):
+    pairs = navparams.sample(np.random.default_rng(4), (3, 2))
+    seeds = [21, 22, 23]
+    rendered = renderer.render_pairs(pairs, seed=seeds)
+    for (a, b), s, pair in zip(rendered, seeds, pairs):
+        assert a.env_seed == b.env_seed == s
+        (a1, b1), = renderer.render_pairs(pair[None], seed=s)
+        np.testing.assert_array_equal(a.poses, a1.poses)  # batched = alone, exactly
+        np.testing.assert_array_equal(b.poses, b1.poses)
+        np.testing.assert_array_equal(a.waypoints[0], b.waypoints[0])
+    assert not np.array_equal(rendered[0][0].poses[0], rendered[1][0].poses[0])  # other seed, other starts
+    win, lose, first = renderer.judge(MetricOracle("social"), pairs, seed=seeds)
+    assert win.shape == lose.shape == (3, 7) and first.shape == (3,)
+    with pytest.raises(ValueError, match="2 seeds for 3 pairs"):
+        renderer.render_pairs(pairs, seed=[1, 2])
+
+
 def test_evaluator_means_over_seeds_and_caches(renderer):
     W = np.stack([navparams.BASELINES["max_max"], navparams.BASELINES["min_min"]])
     ev = MetricEvaluator(renderer, seeds=[5, 6])

@@ -7,7 +7,9 @@ import pytest
 from preference.experiment import (
     ExperimentConfig,
     ExperimentMismatch,
+    check_run,
     eval_seeds,
+    pair_query_seeds,
     pending,
     query_seed,
     run_experiment,
@@ -184,6 +186,32 @@ def test_a_cell_finished_by_another_process_meanwhile_is_not_run_again(tmp_path,
     assert ran == ["alg2"]
     assert "social__structured__t0__random.json" not in written
     assert pending(tmp_path, ["social"], ["structured"], 1, ["alg2", "random"]) == []
+
+
+def test_pair_seeds_are_disjoint_and_recorded_per_pair(tmp_path, structured_world):
+    per_pair = [s for t in range(3) for it in range(10) for s in pair_query_seeds(t, it, 10)]
+    shared = {query_seed(t, it) for t in range(3) for it in range(10)}
+    fresh = {s for t in range(3) for s in eval_seeds(t, 3)}
+    assert len(set(per_pair)) == len(per_pair) == 300
+    assert not set(per_pair) & shared and not set(per_pair) & fresh
+    config = ExperimentConfig(**{**TINY.to_dict(), "pair_seeds": True})
+    run_experiment(tmp_path, metrics=["social"], envs=["structured"], trials=1, methods=["random"],
+                   controller=ScriptedController(), controller_id=SCRIPTED, config=config,
+                   worlds={"structured": structured_world})
+    cell = json.loads((tmp_path / "cells" / "social__structured__t0__random.json").read_text())
+    assert cell["query_seeds"] == [pair_query_seeds(0, it, TINY.n_query) for it in range(TINY.iterations)]
+    # The folder is tied to the setting: a rerun with shared seeds into it is refused.
+    with pytest.raises(ExperimentMismatch):
+        check_run(tmp_path, TINY, SCRIPTED)
+
+
+def test_a_run_json_from_before_pair_seeds_is_read_with_its_default(tmp_path):
+    old = {k: v for k, v in TINY.to_dict().items() if k != "pair_seeds"}
+    (tmp_path / "run.json").write_text(json.dumps({"format": "prefnav-oracle-run", "version": 1, "config": old,
+                                                   "controller": SCRIPTED}))
+    check_run(tmp_path, TINY, SCRIPTED)  # the same run: shared seeds, as it was made
+    with pytest.raises(ExperimentMismatch):
+        check_run(tmp_path, ExperimentConfig(**{**TINY.to_dict(), "pair_seeds": True}), SCRIPTED)
 
 
 def test_bad_experiment_arguments(tmp_path):
