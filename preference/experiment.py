@@ -97,10 +97,10 @@ class ExperimentConfig:
             raise ValueError(f"n_query must be >= 2, got {self.n_query}")
         if self.iterations >= 1000:
             raise ValueError("iterations must be < 1000 (query seeds are 1000 * trial + iteration)")
-        if self.pair_seeds and self.n_query >= 1000:
-            raise ValueError("n_query must be < 1000 with pair_seeds (see pair_query_seeds)")
         if not isinstance(self.pair_seeds, bool):
             raise ValueError(f"pair_seeds must be a boolean, got {self.pair_seeds!r}")
+        if self.pair_seeds and self.n_query >= 1000:
+            raise ValueError("n_query must be < 1000 with pair_seeds (see pair_query_seeds)")
         if not self.random_l2 > 0:
             raise ValueError(f"random_l2 must be > 0, got {self.random_l2}")
         # Fail here, not in the middle of a run, on what PreferenceConfig rejects.
@@ -290,10 +290,12 @@ def check_run(out_dir, config: ExperimentConfig, controller_id: dict) -> None:
             "controller": controller_id}
     if run_file.is_file():
         theirs = json.loads(run_file.read_text())
-        try:  # a folder from before a config key was added ran with that key's default
-            their_config = ExperimentConfig.from_dict(theirs.get("config") or {}).to_dict()
-        except (TypeError, ValueError):
-            their_config = theirs.get("config")
+        their_config = theirs.get("config")
+        if isinstance(their_config, dict) and their_config:
+            try:  # a folder from before a config key was added ran with that key's default
+                their_config = ExperimentConfig.from_dict(their_config).to_dict()
+            except (TypeError, ValueError):
+                pass
         if their_config != mine["config"] or theirs.get("controller") != mine["controller"]:
             raise ExperimentMismatch(
                 f"{out} holds results of another run ({other_simulator(theirs.get('controller'), controller_id)}"

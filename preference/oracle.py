@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from sim.bank import World
+from sim.env import seed_list
 from sim.rollout import rollout
 from sim.trajectory import Trajectory, oracle_metrics, social_time_score
 
@@ -225,7 +226,7 @@ class PairRenderer:
         if np.ndim(seed) == 0:
             trajs = self.render(np.concatenate([w1, w2]), seed)
             return list(zip(trajs[:n], trajs[n:]))
-        seeds = [int(s) for s in seed]
+        seeds = seed_list(seed)  # refuses floats and empty lists, as rollout does
         if len(seeds) != n:
             raise ValueError(f"{len(seeds)} seeds for {n} pairs: give one seed, or one per pair")
         # Pair i is rows 2i and 2i + 1: rollout's group i of two environments, seeded seeds[i].

@@ -83,9 +83,10 @@ class BotsInputError(BotsError):
 
 def _detail(r) -> str:
     try:
-        return str(r.json().get("detail", r.text))
+        body = r.json()
     except ValueError:
         return r.text[:200]
+    return str(body.get("detail", body)) if isinstance(body, dict) else str(body)[:200]
 
 
 def _checked(r, what: str):
@@ -101,10 +102,13 @@ def preflight(http, tokens: list[str], *, study: int | None, admin: dict, drive:
     import httpx
 
     try:
-        http.get("/api/health")
+        health = http.get("/api/health")
     except httpx.TransportError as exc:
         raise BotsInputError(f"cannot reach the server at {http.base_url} ({exc}); is `prefnav serve` running?",
                              "--url") from None
+    if not health.is_success:
+        raise BotsInputError(f"{http.base_url} is not a prefnav server (GET /api/health: HTTP {health.status_code})",
+                             "--url")
     for i, tok in enumerate(tokens, 1):
         r = http.get("/api/me/next", headers={"Authorization": f"Bearer {tok}"})
         if r.status_code in (401, 403):
@@ -131,6 +135,7 @@ def run_bots(url: str, tokens: list[str], utility: str, *, study: int | None = N
         BotsInputError: before any vote, for an unreachable server, a refused token, or (with
             ``drive``) an unknown study or refused admin token.
         BotsError: the server failed a request during the run (the message has its answer).
+        TimeoutError: not finished within ``timeout_s``.
     """
     import httpx
 
@@ -143,7 +148,10 @@ def run_bots(url: str, tokens: list[str], utility: str, *, study: int | None = N
     deadline = time.monotonic() + timeout_s
     admin = {"Authorization": f"Bearer {admin_token}"} if admin_token else {}
     with httpx.Client(base_url=url.rstrip("/"), timeout=30) as http:
-        preflight(http, tokens, study=study, admin=admin, drive=drive)
+        try:
+            preflight(http, tokens, study=study, admin=admin, drive=drive)
+        except httpx.TransportError as exc:
+            raise BotsError(f"lost the server at {http.base_url} while checking the tokens ({exc})") from None
         try:
             _vote_until_done(http, tokens, utility, stats, rng, study=study, noise=noise, admin=admin, drive=drive,
                              until=until, poll_s=poll_s, deadline=deadline, timeout_s=timeout_s, echo=echo)

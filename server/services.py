@@ -173,6 +173,9 @@ def next_for(session: Session, participant: Participant) -> dict:
     cond = _open_queries(study)
     if cond is None:
         if study.state == "draft":  # before iteration 1: no round has ever been open
+            if study.settings.get("auto_advance"):  # it opens by itself once rendered
+                return {"status": "waiting", "title": "Starting soon",
+                        "message": "The first round is being prepared; this page updates by itself when it opens."}
             return {"status": "waiting", "title": "Not started yet",
                     "message": "This study has not started yet; the experimenter starts it. "
                                "This page updates by itself when it does."}

@@ -188,18 +188,30 @@ def test_a_cell_finished_by_another_process_meanwhile_is_not_run_again(tmp_path,
     assert pending(tmp_path, ["social"], ["structured"], 1, ["alg2", "random"]) == []
 
 
-def test_pair_seeds_are_disjoint_and_recorded_per_pair(tmp_path, structured_world):
+def test_pair_seeds_are_disjoint_and_recorded_per_pair(tmp_path, structured_world, monkeypatch):
     per_pair = [s for t in range(3) for it in range(10) for s in pair_query_seeds(t, it, 10)]
     shared = {query_seed(t, it) for t in range(3) for it in range(10)}
     fresh = {s for t in range(3) for s in eval_seeds(t, 3)}
     assert len(set(per_pair)) == len(per_pair) == 300
     assert not set(per_pair) & shared and not set(per_pair) & fresh
+    from preference.oracle import PairRenderer
+
+    rendered_with = []
+    real_judge = PairRenderer.judge
+
+    def judge_and_record(self, judge, pairs, seed, *args, **kwargs):
+        rendered_with.append(seed)
+        return real_judge(self, judge, pairs, seed, *args, **kwargs)
+
+    monkeypatch.setattr(PairRenderer, "judge", judge_and_record)
     config = ExperimentConfig(**{**TINY.to_dict(), "pair_seeds": True})
     run_experiment(tmp_path, metrics=["social"], envs=["structured"], trials=1, methods=["random"],
                    controller=ScriptedController(), controller_id=SCRIPTED, config=config,
                    worlds={"structured": structured_world})
+    expected = [pair_query_seeds(0, it, TINY.n_query) for it in range(TINY.iterations)]
+    assert rendered_with == expected  # what the queries were rendered with, not only what is recorded
     cell = json.loads((tmp_path / "cells" / "social__structured__t0__random.json").read_text())
-    assert cell["query_seeds"] == [pair_query_seeds(0, it, TINY.n_query) for it in range(TINY.iterations)]
+    assert cell["query_seeds"] == expected
     # The folder is tied to the setting: a rerun with shared seeds into it is refused.
     with pytest.raises(ExperimentMismatch):
         check_run(tmp_path, TINY, SCRIPTED)
@@ -212,6 +224,11 @@ def test_a_run_json_from_before_pair_seeds_is_read_with_its_default(tmp_path):
     check_run(tmp_path, TINY, SCRIPTED)  # the same run: shared seeds, as it was made
     with pytest.raises(ExperimentMismatch):
         check_run(tmp_path, ExperimentConfig(**{**TINY.to_dict(), "pair_seeds": True}), SCRIPTED)
+    # A run.json without a config is not read as one of all defaults.
+    (tmp_path / "run.json").write_text(json.dumps({"format": "prefnav-oracle-run", "version": 1,
+                                                   "controller": SCRIPTED}))
+    with pytest.raises(ExperimentMismatch):
+        check_run(tmp_path, ExperimentConfig(), SCRIPTED)
 
 
 def test_bad_experiment_arguments(tmp_path):

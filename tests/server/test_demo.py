@@ -67,13 +67,15 @@ class DemoServer:
         self._reader.join(timeout=10)
 
 
-def _first_pair(url: str, token: str, timeout: float = 120.0) -> dict:
+def _first_pair(url: str, token: str, timeout: float = 120.0, waits: list | None = None) -> dict:
     deadline = time.monotonic() + timeout
     while True:
         nxt = httpx.get(url + "/api/me/next", headers=bearer(token), timeout=30).json()
         if nxt["status"] != "waiting" or time.monotonic() > deadline:
             return nxt
-        time.sleep(0.5)
+        if waits is not None:
+            waits.append(nxt["message"])
+        time.sleep(0.2)
 
 
 @pytest.mark.skipif(bool(POSTGRES_URL), reason="the demo runs on the embedded SQLite default: the SQLite pass covers it")
@@ -89,8 +91,12 @@ def test_demo_links_lead_to_pairs_and_a_restart_keeps_the_one_study(tmp_path):
         assert "generated admin token" in server.output
         # Nobody starts iteration 1: the demo's rounds open by themselves once rendered, and
         # the printed link's token gets a pair rendered with the shipped policy.
-        nxt = _first_pair(server.url, links[0][2])
+        waits: list[str] = []
+        nxt = _first_pair(server.url, links[0][2], waits=waits)
         assert nxt["status"] == "pair", nxt
+        # Before the round opens the page says it is being prepared, never that the
+        # experimenter has to start it (nobody will, in the demo).
+        assert all("being prepared" in m for m in waits), waits
         assert (nxt["iteration"], nxt["pair_number"], nxt["pairs_this_round"]) == (1, 1, 2)
         a, b = nxt["A"], nxt["B"]
         assert a["layout"] == "cafe" and (a["steps"], a["n_agents"]) == (20, 10)
