@@ -211,11 +211,12 @@ class PairRenderer:
     def layout(self) -> str:
         return self.world.layouts[0].layout.name
 
-    def render(self, W, seed: int) -> list[Trajectory]:
-        """One trajectory per row of ``W: (n, 7)``, all from env seed ``seed`` (one rollout)."""
+    def render(self, W, seed) -> list[Trajectory]:
+        """One trajectory per row of ``W: (n, 7)`` in one rollout, all from env seed ``seed``, or
+        with a list of G seeds, G consecutive groups of rows each from its own (``sim.rollout``)."""
         W = check_params(W, what="W")
         return rollout(self.world, self.controller, W, n_agents=self.n_agents, steps=self.steps,
-                       seed=int(seed))
+                       seed=int(seed) if np.ndim(seed) == 0 else seed_list(seed))
 
     def render_pairs(self, pairs, seed) -> list[tuple[Trajectory, Trajectory]]:
         """Both sides of every pair ``(w1, w2)`` in one batched rollout: all from the one env
@@ -230,9 +231,7 @@ class PairRenderer:
         if len(seeds) != n:
             raise ValueError(f"{len(seeds)} seeds for {n} pairs: give one seed, or one per pair")
         # Pair i is rows 2i and 2i + 1: rollout's group i of two environments, seeded seeds[i].
-        W = np.stack([w1, w2], axis=1).reshape(2 * n, -1)
-        trajs = rollout(self.world, self.controller, check_params(W, what="W"), n_agents=self.n_agents,
-                        steps=self.steps, seed=seeds)
+        trajs = self.render(np.stack([w1, w2], axis=1).reshape(2 * n, -1), seeds)
         return list(zip(trajs[0::2], trajs[1::2]))
 
     def judge(self, judge, pairs, seed, rng: np.random.Generator | None = None,

@@ -8,12 +8,8 @@ from __future__ import annotations
 
 import os
 import shutil
-import subprocess
-import sys
-import time
 from pathlib import Path
 
-import httpx
 import pytest
 
 from tests.server.conftest import ADMIN, ServerProcess, free_port
@@ -33,26 +29,7 @@ class ViewerServer(ServerProcess):
         self.viser_port = free_port()
         super().__init__(data_dir, {"PREFNAV_VISER_PORT": str(self.viser_port), **(extra_env or {})})
 
-    def start(self) -> "ViewerServer":
-        log = open(self.data_dir / "server.log", "ab")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--host", "127.0.0.1",
-             "--port", str(self.port), "--log-level", "info"],
-            env=self.env, stdout=log, stderr=subprocess.STDOUT)
-        deadline = time.time() + 60
-        while time.time() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited: {self.log()[-3000:]}")
-            try:
-                if httpx.get(self.url + "/api/health", timeout=1).status_code == 200:
-                    return self
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        raise RuntimeError("server did not start")
-
-    def log(self) -> str:
-        return (self.data_dir / "server.log").read_text(errors="replace")
+    log_level = "info"  # the access log on
 
 
 @pytest.fixture(scope="module")

@@ -50,6 +50,8 @@ def database_url_for(data_dir: Path) -> str | None:
 
 
 class ServerProcess:
+    log_level = "warning"  #: uvicorn's; "info" logs every request
+
     def __init__(self, data_dir: Path, extra_env: dict | None = None):
         self.data_dir = data_dir
         db_url = database_url_for(data_dir)
@@ -61,16 +63,22 @@ class ServerProcess:
                     **({"PREFNAV_DATABASE_URL": db_url} if db_url else {}), **(extra_env or {})}
         self.proc: subprocess.Popen | None = None
 
+    def argv(self) -> list[str]:
+        """The server's command line (subclasses run it with another log level, or as ``prefnav serve``)."""
+        return [sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--host", "127.0.0.1",
+                "--port", str(self.port), "--log-level", self.log_level]
+
+    def log(self) -> str:
+        """Everything the server printed so far (stdout and stderr)."""
+        return (self.data_dir / "server.log").read_text(errors="replace")
+
     def start(self) -> "ServerProcess":
         log = open(self.data_dir / "server.log", "ab")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--host", "127.0.0.1",
-             "--port", str(self.port), "--log-level", "warning"],
-            env=self.env, stdout=log, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(self.argv(), env=self.env, stdout=log, stderr=subprocess.STDOUT)
         deadline = time.time() + 60
         while time.time() < deadline:
             if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited: {(self.data_dir / 'server.log').read_text()[-3000:]}")
+                raise RuntimeError(f"server exited: {self.log()[-3000:]}")
             try:
                 if httpx.get(self.url + "/api/health", timeout=1).status_code == 200:
                     return self
