@@ -109,12 +109,6 @@ def preflight(http, tokens: list[str], *, study: int | None, admin: dict, drive:
     if not health.is_success:
         raise BotsInputError(f"{http.base_url} is not a prefnav server (GET /api/health: HTTP {health.status_code})",
                              "--url")
-    for i, tok in enumerate(tokens, 1):
-        r = http.get("/api/me/next", headers={"Authorization": f"Bearer {tok}"})
-        if r.status_code in (401, 403):
-            raise BotsInputError(f"participant token {i} of {len(tokens)} is refused: {_detail(r)}",
-                                 "--tokens/--links")
-        _checked(r, f"GET /api/me/next with token {i}")
     if drive:
         r = http.get(f"/api/studies/{study}", headers=admin)
         if r.status_code in (401, 403):
@@ -122,6 +116,16 @@ def preflight(http, tokens: list[str], *, study: int | None, admin: dict, drive:
         if r.status_code == 404:
             raise BotsInputError(f"no study {study} on {http.base_url}", "--study")
         _checked(r, f"GET /api/studies/{study}")
+    for i, tok in enumerate(tokens, 1):
+        # GET /api/me, not /api/me/next: a check must not mark anyone's pair as shown.
+        r = http.get("/api/me", headers={"Authorization": f"Bearer {tok}"})
+        if r.status_code in (401, 403):
+            raise BotsInputError(f"participant token {i} of {len(tokens)} is refused: {_detail(r)}",
+                                 "--tokens/--links")
+        me = _checked(r, f"GET /api/me with token {i}").json()
+        if study is not None and me["study_id"] != study:
+            raise BotsInputError(f"participant token {i} of {len(tokens)} belongs to study {me['study_id']} "
+                                 f"({me['study_name']!r}), not to --study {study}", "--tokens/--links")
 
 
 def run_bots(url: str, tokens: list[str], utility: str, *, study: int | None = None, noise: float = 0.3,

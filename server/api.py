@@ -15,7 +15,7 @@ from sqlalchemy.orm import Session
 from server import services as svc
 from server.models import Participant, Query, Study, Trajectory as TrajRow
 from server.render import participant_view
-from server.schemas import NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn, VoteOut
+from server.schemas import MeOut, NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn, VoteOut
 from server.security import token_matches
 from sim.trajectory import Trajectory
 
@@ -120,7 +120,7 @@ def get_iteration(study_id: StudyId, k: IterNo, session: ReadSessionDep, _: Admi
         a, b = svc.sides(q)
         out.append({"query_id": q.id, "index": q.index, "participant": q.participant.name, "w1": q.w1, "w2": q.w2,
                     "first_is_a": q.first_is_a, "env_seed": q.env_seed, "trajectory_A": a, "trajectory_B": b,
-                    "choice": q.vote.choice if q.vote else None})
+                    "shown_at": svc.iso_utc(q.shown_at), "choice": q.vote.choice if q.vote else None})
     return {"study_id": study.id, "iteration": k, "kind": kind, "queries": out}
 
 
@@ -187,7 +187,7 @@ def next_payload(session: Session, read: Session, participant: Participant) -> d
     read.rollback()
     nxt = svc.next_for(read, participant)
     if nxt["status"] != "pair":
-        return {"status": nxt["status"], "message": nxt["message"]}
+        return {"status": nxt["status"], "title": nxt["title"], "message": nxt["message"]}
     q = nxt["query"]
     if q.shown_at is None:
         svc.mark_shown(session, q.id)
@@ -196,6 +196,12 @@ def next_payload(session: Session, read: Session, participant: Participant) -> d
     return {"status": "pair", "query_id": q.id, "kind": q.kind, "iteration": q.iteration,
             "pair_number": nxt["pair_number"], "pairs_this_round": nxt["pairs_this_round"],
             "watch_to_vote": nxt["watch_to_vote"], "A": _side(read, a), "B": _side(read, b)}
+
+
+@router.get("/me", response_model=MeOut, tags=["participant"])
+def me_info(me: ParticipantDep):
+    """Whose token this is, without touching any pair (a client's token check)."""
+    return {"name": me.name, "study_id": me.study_id, "study_name": me.study.name}
 
 
 @router.get("/me/next", response_model=NextOut, tags=["participant"])

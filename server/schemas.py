@@ -134,8 +134,15 @@ class Side(BaseModel):
     overlay: dict
 
 
+class MeOut(BaseModel):
+    name: str
+    study_id: int
+    study_name: str
+
+
 class NextOut(BaseModel):
     status: Literal["pair", "waiting", "done"]
+    title: str | None = None
     message: str | None = None
     query_id: int | None = None
     kind: str | None = None

@@ -399,12 +399,12 @@ def export_votes(session: Session, study: Study) -> list[dict]:
             "participant": q.participant.name, "choice": q.vote.choice, "w_A": w_a, "w_B": w_b,
             "w_winner": win, "first_is_a": q.first_is_a, "env_seed": q.env_seed,
             "trajectory_A": sides(q)[0], "trajectory_B": sides(q)[1],
-            "shown_at": _iso(q.shown_at), "voted_at": _iso(q.vote.created_at), "request_id": q.vote.request_id,
+            "shown_at": iso_utc(q.shown_at), "voted_at": iso_utc(q.vote.created_at), "request_id": q.vote.request_id,
         })
     return rows
 
 
-def _iso(t: datetime | None) -> str | None:
+def iso_utc(t: datetime | None) -> str | None:
     if t is None:
         return None
     if t.tzinfo is None:

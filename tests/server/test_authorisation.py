@@ -36,8 +36,12 @@ def test_authorisation_matrix(server, admin, two_studies):
         assert httpx.request(method, url + p, json=body, headers=bearer(alice)).status_code == 403, p
         assert httpx.request(method, url + p, json=body, headers=bearer("wrong-token")).status_code == 403, p
     # Participant endpoints: no token 401, a made-up token 403.
-    assert httpx.get(url + "/api/me/next").status_code == 401
-    assert httpx.get(url + "/api/me/next", headers=bearer("nope")).status_code == 403
+    for path in ("/api/me", "/api/me/next"):
+        assert httpx.get(url + path).status_code == 401, path
+        assert httpx.get(url + path, headers=bearer("nope")).status_code == 403, path
+    # /api/me says whose token it is, study included, and nothing of another participant.
+    assert httpx.get(url + "/api/me", headers=bearer(carol)).json() == {
+        "name": "carol", "study_id": s2["id"], "study_name": s2["name"]}
     assert httpx.post(url + "/api/me/votes", json={"query_id": 1, "choice": "A", "request_id": "r"}).status_code == 401
     # A participant cannot vote on someone else's query, not even in another study.
     alice_q = httpx.get(url + "/api/me/next", headers=bearer(alice)).json()["query_id"]

@@ -1,6 +1,7 @@
 """`prefnav bots` refuses what the server refuses before any bot votes: a bad participant token
-among good ones, an unreachable server, an unknown study or a wrong admin token for --drive, each
-with a message naming the option (exit code 2), not a traceback; and a full round still runs."""
+among good ones, a token of another study, an unreachable server, an unknown study or a wrong
+admin token for --drive, each with a message naming the option (exit code 2), not a traceback,
+and with no pair marked shown; and a full round still runs."""
 from __future__ import annotations
 
 import json
@@ -14,6 +15,11 @@ from tests.server.conftest import ADMIN, create_study, free_port, wait_for
 
 def _bots(*args: str):
     return CliRunner().invoke(bots_cmds.app, ["--utility", "cafe", "--timeout", "120", *args])
+
+
+def _text(result) -> str:
+    """The output with typer's error box and line wrapping taken out."""
+    return " ".join(result.output.replace("│", " ").split())
 
 
 def _votes(url: str, sid: int) -> list:
@@ -34,6 +40,15 @@ def test_bad_input_is_refused_before_any_vote_and_a_good_round_runs(server, admi
     assert "--tokens/--links" in bad_token.output and "token 3 of 3 is refused" in bad_token.output
     assert "Traceback" not in bad_token.output
     assert _votes(url, sid) == []  # the two good bots did not vote before the third was refused
+    # Checking the tokens showed nobody a pair: the experimenter's "first shown" times stay empty.
+    shown = httpx.get(f"{url}/api/studies/{sid}/iterations/1", headers=admin, timeout=30).json()["queries"]
+    assert shown and all(q["shown_at"] is None for q in shown), shown
+
+    other = create_study(url, ["q1"], iterations=1)
+    foreign = _bots("--study", str(sid), "--url", url, "--tokens", tokens + "," + other["participants"][0]["token"])
+    assert foreign.exit_code == 2, foreign.output
+    assert "--tokens/--links" in _text(foreign)
+    assert f"token 3 of 3 belongs to study {other['id']} ('test study'), not to --study {sid}" in _text(foreign)
 
     nowhere = _bots("--study", str(sid), "--url", f"http://127.0.0.1:{free_port()}", "--tokens", tokens)
     assert nowhere.exit_code == 2 and "--url" in nowhere.output and "cannot reach the server" in nowhere.output

@@ -35,6 +35,7 @@ def test_full_study_two_iterations_and_validation(server, admin):
     # Participants wait until the experimenter starts the iteration.
     before = httpx.get(url + "/api/me/next", headers=bearer(tokens[0])).json()
     assert before["status"] == "waiting" and "has not started yet" in before["message"], before
+    assert before["title"] == "Not started yet", before
     wait_for(url, sid, lambda s: s["prepared"] >= 1)
     assert httpx.get(f"{url}/api/studies/{sid}/summary", headers=admin).json()["preferences_fitted"] == 0
     r = httpx.post(f"{url}/api/studies/{sid}/iterations", headers=admin)
@@ -61,7 +62,8 @@ def test_full_study_two_iterations_and_validation(server, admin):
     wait_for(url, sid, lambda s: any(p["assigned"] for p in s["progress"]))
     assert vote_all(url, tokens) == 10
     st = wait_for(url, sid, lambda s: s["state"] == "done")
-    assert httpx.get(url + "/api/me/next", headers=bearer(tokens[0])).json()["status"] == "done"
+    finished = httpx.get(url + "/api/me/next", headers=bearer(tokens[0])).json()
+    assert finished["status"] == "done" and finished["title"] == "Done, thank you!", finished
 
     summ = httpx.get(f"{url}/api/studies/{sid}/summary", headers=admin).json()
     assert len(summ["candidates"]) >= 10
