@@ -500,6 +500,8 @@ class StudyViewer:
             nxt = svc.next_for(s, p)
             if nxt["status"] != "pair":
                 self._clear_pair(sess)
+                if sess.layout_built is None:  # an empty cafe to look at, not a blank canvas
+                    self._build_static(sess, p.study.settings["layout"], ("A", "B"))
                 sess.mode = nxt["status"]
                 done = nxt["status"] == "done"
                 sess.gui["status"].content = f"### {nxt['title']}" + self._saved_line(sess)
@@ -571,7 +573,7 @@ class StudyViewer:
         g["slider"].value = round(sess.step * dt, 2)
         g["speed"].label = f"Speed: {progress.speed}"
         g["play"].label, g["play"].icon = "Play", _icon("PLAYER_PLAY")
-        self._build_static(sess, pair)
+        self._build_static(sess, next(iter(pair.sides.values())).layout, tuple(pair.sides))
         self._build_dynamic(sess, pair)
         self._build_plots(sess, pair)
         self._update_vote_ui(sess)
@@ -603,15 +605,16 @@ class StudyViewer:
 
     # ------------------------------------------------------------ scene
 
-    def _offsets(self, pair: PairData) -> dict[str, float]:
-        layout, _ = cafe_meshes(next(iter(pair.sides.values())).layout)
+    @staticmethod
+    def _offsets(layout_name: str) -> dict[str, float]:
+        layout, _ = cafe_meshes(layout_name)
         x0, _, x1, _ = layout.bounds
         return {"A": 0.0, "B": (x1 - x0) + GAP}
 
-    def _build_static(self, sess: ClientSession, pair: PairData) -> None:
-        name = next(iter(pair.sides.values())).layout
+    def _build_static(self, sess: ClientSession, name: str, sides: tuple[str, ...]) -> None:
+        """The floors, walls and furniture of layout ``name`` for ``sides`` (kept while unchanged)."""
         if sess.layout_built == name and len(sess.scene.get("static", [])) and \
-                sess.scene.get("static_sides") == tuple(pair.sides):
+                sess.scene.get("static_sides") == sides:
             return
         for h in sess.scene.pop("static", []):
             h.remove()
@@ -619,8 +622,8 @@ class StudyViewer:
         layout, meshes = cafe_meshes(name)
         x0, y0, x1, y1 = layout.bounds
         handles = []
-        for side, off in self._offsets(pair).items():
-            if side not in pair.sides:
+        for side, off in self._offsets(name).items():
+            if side not in sides:
                 continue
             root = f"/{side}"
             handles.append(scene.add_frame(root, position=(off, 0.0, 0.0), show_axes=False))
@@ -634,9 +637,9 @@ class StudyViewer:
             handles.append(scene.add_label(f"{root}/title", f"Robots {side}", position=((x0 + x1) / 2, y1 + 0.4, 1.2),
                                            anchor="bottom-center", font_screen_scale=2.2))
         sess.scene["static"] = handles
-        sess.scene["static_sides"] = tuple(pair.sides)
+        sess.scene["static_sides"] = sides
         sess.layout_built = name
-        offs = [off for side, off in self._offsets(pair).items() if side in pair.sides]
+        offs = [off for side, off in self._offsets(name).items() if side in sides]
         self._fit_camera(sess, (x0 + min(offs), y0, x1 + max(offs), y1))
 
     def _fit_camera(self, sess: ClientSession, box: tuple[float, float, float, float]) -> None:

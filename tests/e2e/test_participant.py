@@ -110,7 +110,7 @@ def test_participant_plays_votes_resumes_and_waits(browser, e2e_server, study, a
     assert p1["token"] not in e2e_server.log() and p2["token"] not in e2e_server.log()
 
 
-def test_participant_of_a_study_not_started_is_told_so(browser, e2e_server):
+def test_participant_of_a_study_not_started_is_told_so(browser, e2e_server, artifacts):
     from playwright.sync_api import expect
 
     body = {"name": "Not started (e2e)", "participants": ["q1"], "steps": 20, "agents": 2, "iterations": 1,
@@ -123,4 +123,6 @@ def test_participant_of_a_study_not_started_is_told_so(browser, e2e_server):
     viewer = page.frame_locator("#viewer")
     expect(viewer.get_by_role("heading", name="Not started yet")).to_be_visible(timeout=30_000)
     expect(viewer.get_by_text("This study has not started yet")).to_be_visible()
+    page.wait_for_timeout(1500)  # the empty cafe (tests/server/test_viewer_waiting.py) drawn
+    page.screenshot(path=str(artifacts / "participant-0-not-started.png"))
     ctx.close()

@@ -1,0 +1,56 @@
+"""A participant who opens the page before the first round sees the study's layout, both sides
+empty, under the waiting message: not a blank canvas. Over a real websocket (viser's protocol),
+real SQLite file and migrations."""
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+viser = pytest.importorskip("viser")
+websockets = pytest.importorskip("websockets")
+
+from server import services as svc  # noqa: E402
+from server.viewer import StudyViewer  # noqa: E402
+from tests.server.conftest import TINY_STUDY  # noqa: E402
+from tests.viser_client import camera, decode  # noqa: E402
+
+
+async def _scene_until_waiting(viewer: StudyViewer, token: str) -> tuple[set[str], list[str]]:
+    """Names of the scene nodes sent, and the markdown texts, up to the waiting heading."""
+    names, texts = set(), []
+    async with websockets.connect(f"ws://127.0.0.1:{viewer.port}/{token}",
+                                  subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
+        await ws.send(camera())
+        while not any("Not started yet" in t for t in texts):
+            for m in decode(await asyncio.wait_for(ws.recv(), 30)):
+                if isinstance(m.get("name"), str):
+                    names.add(m["name"])
+                content = m.get("props", {}).get("_markdown") or m.get("updates", {}).get("_markdown")
+                if isinstance(content, str):
+                    texts.append(content)
+        # The scene is built before the heading is set; read on briefly for anything in flight.
+        try:
+            while True:
+                for m in decode(await asyncio.wait_for(ws.recv(), 1.0)):
+                    if isinstance(m.get("name"), str):
+                        names.add(m["name"])
+        except asyncio.TimeoutError:
+            pass
+    return names, texts
+
+
+@pytest.mark.parametrize("layout", ["cafe", "structured"])
+def test_a_waiting_participant_sees_the_empty_layout(migrated_db, layout):
+    with migrated_db.session() as s:
+        _, tokens = svc.create_study(s, "waiting", ["ann"], **{**TINY_STUDY, "layout": layout})
+    viewer = StudyViewer(migrated_db, notify=lambda: None, port=0).start()
+    try:
+        names, texts = asyncio.run(_scene_until_waiting(viewer, tokens[0][1]))
+        (sess,) = viewer.sessions.values()
+        assert sess.layout_built == layout
+    finally:
+        viewer.stop()
+    for side in ("A", "B"):
+        assert {f"/{side}/floor", f"/{side}/wall", f"/{side}/title"} <= names, sorted(names)
+        assert not any(n.startswith(f"/{side}/robots") or n.startswith(f"/{side}/speed") for n in names), sorted(names)
