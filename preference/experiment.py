@@ -78,11 +78,12 @@ class ExperimentConfig:
     """L2 penalty of random search's Bradley-Terry MLE (ours)."""
     gp_candidates: int = 200
     """Uniform candidates per top-mean point in PairwiseGP's EUBO search (ours)."""
-    pair_seeds: bool = False
+    pair_seeds: bool = True
     """True: every pair of an iteration is rendered from its own env seed
-    (:func:`pair_query_seeds`), as the study server renders a round; False: all pairs of an
-    iteration share one (:func:`query_seed`), as the committed runs were made. Either way both
-    sides of a pair share theirs (SPEC §8)."""
+    (:func:`pair_query_seeds`), as the study server renders a round, so no one episode decides
+    a whole iteration; False: all pairs of an iteration share one (:func:`query_seed`), as every
+    run before ``policy-204k-pairseeds/`` was made. Either way both sides of a pair share theirs
+    (SPEC §8)."""
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -116,9 +117,9 @@ class ExperimentConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "ExperimentConfig":
-        """The config of a stored ``run.json``; a key it predates takes its default (the
-        behaviour of the code that wrote it)."""
-        return cls(**data)
+        """The config of a stored ``run.json``; a key it predates takes the behaviour of the code
+        that wrote it: :data:`PREDATED` where the default has changed since, else the default."""
+        return cls(**{**PREDATED, **data})
 
     def query_seeds(self, trial: int, iteration: int):
         """The env seed(s) of one iteration's queries: one int shared by all pairs, or with
@@ -126,6 +127,11 @@ class ExperimentConfig:
         if self.pair_seeds:
             return pair_query_seeds(trial, iteration, self.n_query)
         return query_seed(trial, iteration)
+
+
+PREDATED = {"pair_seeds": False}
+"""Settings of a ``run.json`` written before the key existed, where today's default differs
+(``pair_seeds`` came in, off, and was turned on later)."""
 
 
 def query_seed(trial: int, iteration: int) -> int:
@@ -277,6 +283,23 @@ def other_simulator(theirs, mine: dict) -> str:
             f"this one {mine.get('simulator')}); ")
 
 
+OPTION_OF = {"pair_seeds": {True: "--pair-seeds", False: "--iteration-seed"}}
+"""The ``prefnav oracle`` flag that gives each value of a boolean setting."""
+
+
+def settings_differ(theirs, mine: dict) -> str:
+    """``"it ran with pair_seeds=False (--iteration-seed), this with True; "`` for each setting
+    that differs, so the flag that would match the folder is said first; ``""`` when none does."""
+    if not isinstance(theirs, dict):
+        return ""
+    parts = []
+    for key in sorted(set(theirs) | set(mine)):
+        if key in theirs and key in mine and theirs[key] != mine[key]:
+            flag = OPTION_OF.get(key, {}).get(theirs[key])
+            parts.append(f"it ran with {key}={theirs[key]}{f' ({flag})' if flag else ''}, this with {mine[key]}")
+    return "".join(p + "; " for p in parts)
+
+
 def check_run(out_dir, config: ExperimentConfig, controller_id: dict) -> None:
     """Write ``out_dir/run.json``, or check that the one there is of this config and controller.
 
@@ -299,6 +322,7 @@ def check_run(out_dir, config: ExperimentConfig, controller_id: dict) -> None:
         if their_config != mine["config"] or theirs.get("controller") != mine["controller"]:
             raise ExperimentMismatch(
                 f"{out} holds results of another run ({other_simulator(theirs.get('controller'), controller_id)}"
+                f"{settings_differ(their_config, mine['config'])}"
                 f"config {theirs.get('config')}, controller {theirs.get('controller')}); use another output "
                 "directory or delete it")
     else:

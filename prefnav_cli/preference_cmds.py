@@ -104,8 +104,9 @@ def oracle(
     eval_seeds: Annotated[int, typer.Option("--eval-seeds", min=1,
                                             help="Fresh env seeds each evaluated w is scored on.")] = 3,
     pair_seeds: Annotated[bool, typer.Option(
-        "--pair-seeds", help="Render every query pair from its own env seed (as the study server does); "
-                             "default: one seed for all pairs of an iteration.")] = False,
+        "--pair-seeds/--iteration-seed",
+        help="Render every query pair from its own env seed, as the study server does (the default), "
+             "or all pairs of an iteration from one (how the runs before policy-204k-pairseeds/ were made).")] = True,
     threads: Annotated[int, typer.Option("--threads", min=1, help="torch threads.")] = 1,
     report_only: Annotated[bool, typer.Option("--report-only",
                                               help="Only rebuild results.json/table.md/figure.png from OUT/cells.")] = False,

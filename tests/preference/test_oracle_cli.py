@@ -70,6 +70,13 @@ def test_tiny_cli_run_writes_results_table_and_figure_and_resumes(tmp_path):
     assert again.exit_code == 0 and "0 of 2 cells to run" in again.output
     other = runner.invoke(app, args[:-2] + ["--steps", "16", "--out", str(out)])
     assert other.exit_code == 2 and "'--out'" in _flat(other.output)
+    # One env seed per pair is the default; the old protocol is a flag, refused in this folder.
+    assert json.loads((out / "run.json").read_text())["config"]["pair_seeds"] is True
+    shared = runner.invoke(app, args + ["--iteration-seed"])
+    assert shared.exit_code == 2 and "it ran with pair_seeds=True (--pair-seeds), this with False" in _flat(shared.output)
+    fresh = runner.invoke(app, _tiny_run("random", tmp_path / "shared") + ["--iteration-seed"])
+    assert fresh.exit_code == 0, fresh.output
+    assert json.loads((tmp_path / "shared" / "run.json").read_text())["config"]["pair_seeds"] is False
 
 
 def test_a_folder_from_another_simulator_is_not_resumed(tmp_path):

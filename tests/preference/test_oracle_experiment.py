@@ -47,10 +47,10 @@ def test_tiny_run_writes_every_cell_with_its_curves(tiny_run):
         assert np.isfinite([row["top1"], row["top10_mean"], row["compute_s"], row["query_s"],
                             row["eval_s"]]).all()
         navparams.validate(np.array(row["top1_w"]))
-    # Fresh evaluation seeds: none of them is a query seed.
-    assert cell["query_seeds"] == [query_seed(0, 0), query_seed(0, 1)]
+    # By default one env seed per pair; fresh evaluation seeds: none of them is a query seed.
+    assert cell["query_seeds"] == [pair_query_seeds(0, 0, 3), pair_query_seeds(0, 1, 3)]
     assert cell["eval_seeds"] == eval_seeds(0, 2)
-    assert not set(cell["query_seeds"]) & set(cell["eval_seeds"])
+    assert not {s for it in cell["query_seeds"] for s in it} & set(cell["eval_seeds"])
     base = json.loads((out / "cells" / "baselines__structured__t0.json").read_text())
     assert set(base["baselines"]) == set(navparams.BASELINES)
     assert set(base["baselines"]["mid_mid"]) == {"waypointDist", "social", "mixed"}
@@ -204,26 +204,36 @@ def test_pair_seeds_are_disjoint_and_recorded_per_pair(tmp_path, structured_worl
         return real_judge(self, judge, pairs, seed, *args, **kwargs)
 
     monkeypatch.setattr(PairRenderer, "judge", judge_and_record)
-    config = ExperimentConfig(**{**TINY.to_dict(), "pair_seeds": True})
-    run_experiment(tmp_path, metrics=["social"], envs=["structured"], trials=1, methods=["random"],
-                   controller=ScriptedController(), controller_id=SCRIPTED, config=config,
-                   worlds={"structured": structured_world})
-    expected = [pair_query_seeds(0, it, TINY.n_query) for it in range(TINY.iterations)]
-    assert rendered_with == expected  # what the queries were rendered with, not only what is recorded
-    cell = json.loads((tmp_path / "cells" / "social__structured__t0__random.json").read_text())
-    assert cell["query_seeds"] == expected
-    # The folder is tied to the setting: a rerun with shared seeds into it is refused.
+    shared_config = ExperimentConfig(**{**TINY.to_dict(), "pair_seeds": False})
+    for config, out in ((TINY, tmp_path / "per_pair"), (shared_config, tmp_path / "shared")):
+        rendered_with.clear()
+        run_experiment(out, metrics=["social"], envs=["structured"], trials=1, methods=["random"],
+                       controller=ScriptedController(), controller_id=SCRIPTED, config=config,
+                       worlds={"structured": structured_world})
+        if config.pair_seeds:
+            expected = [pair_query_seeds(0, it, TINY.n_query) for it in range(TINY.iterations)]
+        else:
+            expected = [query_seed(0, it) for it in range(TINY.iterations)]
+        assert rendered_with == expected  # what the queries were rendered with, not only what is recorded
+        cell = json.loads((out / "cells" / "social__structured__t0__random.json").read_text())
+        assert cell["query_seeds"] == expected
+    # A folder is tied to its setting: a rerun with the other one into it is refused.
     with pytest.raises(ExperimentMismatch):
-        check_run(tmp_path, TINY, SCRIPTED)
+        check_run(tmp_path / "per_pair", shared_config, SCRIPTED)
+    with pytest.raises(ExperimentMismatch):
+        check_run(tmp_path / "shared", TINY, SCRIPTED)
 
 
-def test_a_run_json_from_before_pair_seeds_is_read_with_its_default(tmp_path):
+def test_a_run_json_from_before_pair_seeds_is_read_as_it_was_made(tmp_path):
+    # pair_seeds came in off and is on by default now: a run.json without it ran with shared seeds.
     old = {k: v for k, v in TINY.to_dict().items() if k != "pair_seeds"}
     (tmp_path / "run.json").write_text(json.dumps({"format": "prefnav-oracle-run", "version": 1, "config": old,
                                                    "controller": SCRIPTED}))
-    check_run(tmp_path, TINY, SCRIPTED)  # the same run: shared seeds, as it was made
-    with pytest.raises(ExperimentMismatch):
-        check_run(tmp_path, ExperimentConfig(**{**TINY.to_dict(), "pair_seeds": True}), SCRIPTED)
+    assert ExperimentConfig.from_dict(old).pair_seeds is False
+    check_run(tmp_path, ExperimentConfig(**{**TINY.to_dict(), "pair_seeds": False}), SCRIPTED)
+    # Today's default is refused, and the refusal names the flag that matches the folder.
+    with pytest.raises(ExperimentMismatch, match=r"it ran with pair_seeds=False \(--iteration-seed\), this with True"):
+        check_run(tmp_path, TINY, SCRIPTED)
     # A run.json without a config is not read as one of all defaults.
     (tmp_path / "run.json").write_text(json.dumps({"format": "prefnav-oracle-run", "version": 1,
                                                    "controller": SCRIPTED}))
