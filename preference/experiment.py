@@ -315,7 +315,7 @@ def check_run(out_dir, config: ExperimentConfig, controller_id: dict) -> None:
         theirs = json.loads(run_file.read_text())
         their_config = theirs.get("config")
         if isinstance(their_config, dict) and their_config:
-            try:  # a folder from before a config key was added ran with that key's default
+            try:  # a folder from before a config key was added ran as from_dict says (PREDATED)
                 their_config = ExperimentConfig.from_dict(their_config).to_dict()
             except (TypeError, ValueError):
                 pass

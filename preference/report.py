@@ -169,7 +169,7 @@ def table_markdown(results: dict) -> str:
         f"{cfg['n_query']} queries; N_update {cfg['n_update']}, N_sample {cfg['n_sample']}, "
         f"N_forward {cfg['n_forward']}; every w scored on {cfg['eval_seeds']} fresh env seeds; "
         + ("every query pair rendered from its own env seed (--pair-seeds)." if cfg.get("pair_seeds")
-           else "the queries of an iteration rendered from one env seed."),
+           else "the queries of an iteration rendered from one env seed (--iteration-seed)."),
         "",
         "Top-1 parameter's metric (mean ± sd over trials) after the given number of queries; "
         "the best Table II baseline on the same fresh seeds; the method's own compute per "

@@ -39,7 +39,9 @@ def run_cell(setting: str, metric: str, trial: int, out_dir: str) -> dict:
 
     torch.set_num_threads(1)
     path = Path(out_dir) / "cells" / f"{setting}__{metric}__t{trial}.json"
-    config = ExperimentConfig()
+    # One env seed per iteration, as every committed cell of this study was made (and a cell
+    # on disk is reused by its model settings alone): the oracle's default changed later.
+    config = ExperimentConfig(pair_seeds=False)
     pref = dataclasses.replace(config.preference_config(), **SETTINGS[setting])
     if path.is_file():
         cell = json.loads(path.read_text())

@@ -136,8 +136,8 @@ def run_bots(url: str, tokens: list[str], utility: str, *, study: int | None = N
     Returns counts: ``votes``, ``A``, ``B`` and ``rounds`` (iterations/validation started).
 
     Raises:
-        BotsInputError: before any vote, for an unreachable server, a refused token, or (with
-            ``drive``) an unknown study or refused admin token.
+        BotsInputError: before any vote, for an unreachable server, a refused token, a token of
+            another study than ``study``, or (with ``drive``) an unknown study or refused admin token.
         BotsError: the server failed a request during the run (the message has its answer).
         TimeoutError: not finished within ``timeout_s``.
     """

@@ -500,12 +500,15 @@ class StudyViewer:
             nxt = svc.next_for(s, p)
             if nxt["status"] != "pair":
                 self._clear_pair(sess)
-                if sess.layout_built is None:  # an empty cafe to look at, not a blank canvas
-                    self._build_static(sess, p.study.settings["layout"], ("A", "B"))
                 sess.mode = nxt["status"]
                 done = nxt["status"] == "done"
                 sess.gui["status"].content = f"### {nxt['title']}" + self._saved_line(sess)
                 self._set_visible(sess, False, nxt["message"] + ("" if done else "\n\nYou can keep this page open."))
+                # A page opened before any pair (or after the last) shows the study's layout,
+                # both sides empty, rather than a blank canvas; after a pair its scene stays.
+                layout = p.study.settings.get("layout")
+                if sess.layout_built is None and layout:
+                    self._build_static(sess, layout, ("A", "B"))
                 return
             q = nxt["query"]
             if sess.pair is not None and sess.pair.query_id == q.id and sess.mode == "pair":

@@ -22,6 +22,12 @@ def _text(result) -> str:
     return " ".join(result.output.replace("│", " ").split())
 
 
+def assert_nothing_shown(url: str, sid: int, admin: dict) -> None:
+    """Checking the tokens showed nobody a pair: the experimenter's "first shown" times stay empty."""
+    shown = httpx.get(f"{url}/api/studies/{sid}/iterations/1", headers=admin, timeout=30).json()["queries"]
+    assert shown and all(q["shown_at"] is None for q in shown), shown
+
+
 def _votes(url: str, sid: int) -> list:
     return httpx.get(f"{url}/api/studies/{sid}/export", headers={"Authorization": f"Bearer {ADMIN}"},
                      timeout=30).json()["votes"]
@@ -40,9 +46,7 @@ def test_bad_input_is_refused_before_any_vote_and_a_good_round_runs(server, admi
     assert "--tokens/--links" in bad_token.output and "token 3 of 3 is refused" in bad_token.output
     assert "Traceback" not in bad_token.output
     assert _votes(url, sid) == []  # the two good bots did not vote before the third was refused
-    # Checking the tokens showed nobody a pair: the experimenter's "first shown" times stay empty.
-    shown = httpx.get(f"{url}/api/studies/{sid}/iterations/1", headers=admin, timeout=30).json()["queries"]
-    assert shown and all(q["shown_at"] is None for q in shown), shown
+    assert_nothing_shown(url, sid, admin)
 
     other = create_study(url, ["q1"], iterations=1)
     foreign = _bots("--study", str(sid), "--url", url, "--tokens", tokens + "," + other["participants"][0]["token"])
@@ -59,6 +63,7 @@ def test_bad_input_is_refused_before_any_vote_and_a_good_round_runs(server, admi
     wrong_admin = _bots("--study", str(sid), "--url", url, "--tokens", tokens, "--drive", "--admin-token", "nope")
     assert wrong_admin.exit_code == 2 and "--admin-token" in wrong_admin.output
     assert _votes(url, sid) == []
+    assert_nothing_shown(url, sid, admin)
 
     ok = _bots("--study", str(sid), "--url", url, "--tokens", tokens, "--until", "round")
     assert ok.exit_code == 0, ok.output

@@ -16,8 +16,9 @@ from tests.server.conftest import TINY_STUDY  # noqa: E402
 from tests.viser_client import camera, decode  # noqa: E402
 
 
-async def _scene_until_waiting(viewer: StudyViewer, token: str) -> tuple[set[str], list[str]]:
-    """Names of the scene nodes sent, and the markdown texts, up to the waiting heading."""
+async def _scene_until_waiting(viewer: StudyViewer, token: str) -> tuple[set[str], list[str], str | None]:
+    """Names of the scene nodes sent, the markdown texts up to the waiting heading, and the
+    layout the server holds as built (read before disconnecting, which drops the session)."""
     names, texts = set(), []
     async with websockets.connect(f"ws://127.0.0.1:{viewer.port}/{token}",
                                   subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
@@ -37,7 +38,9 @@ async def _scene_until_waiting(viewer: StudyViewer, token: str) -> tuple[set[str
                         names.add(m["name"])
         except asyncio.TimeoutError:
             pass
-    return names, texts
+        (sess,) = viewer.sessions.values()
+        built = sess.layout_built
+    return names, texts, built
 
 
 @pytest.mark.parametrize("layout", ["cafe", "structured"])
@@ -46,9 +49,8 @@ def test_a_waiting_participant_sees_the_empty_layout(migrated_db, layout):
         _, tokens = svc.create_study(s, "waiting", ["ann"], **{**TINY_STUDY, "layout": layout})
     viewer = StudyViewer(migrated_db, notify=lambda: None, port=0).start()
     try:
-        names, texts = asyncio.run(_scene_until_waiting(viewer, tokens[0][1]))
-        (sess,) = viewer.sessions.values()
-        assert sess.layout_built == layout
+        names, texts, built = asyncio.run(_scene_until_waiting(viewer, tokens[0][1]))
+        assert built == layout
     finally:
         viewer.stop()
     for side in ("A", "B"):
