@@ -77,8 +77,10 @@ class TrainConfig:
             if parent not in ([], ["net"]):
                 raise ValueError(f"unknown config key {key!r}")
             table = d["net"] if parent else d
-            if (name not in table or isinstance(table[name], (dict, str)) or table[name] is None
-                    or (not parent and name in own_option)):
+            if not parent and name in own_option:
+                flag = {"seed": "--seed", "n_envs": "--envs", "layout_growth": "--layout-growth"}[name]
+                raise ValueError(f"{key} is set with {flag}, not --set")
+            if name not in table or isinstance(table[name], (dict, str)) or table[name] is None:
                 settable = [k for k, v in d.items() if isinstance(v, (int, float)) and k not in own_option]
                 settable += [f"net.{k}" for k in d["net"]]
                 raise ValueError(f"unknown config key {key!r}; numeric and boolean keys: {', '.join(settable)}")

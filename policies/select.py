@@ -129,6 +129,8 @@ def select(paths: list[Path], progress=None, jobs: int = 1, cache: Path | None =
                              + "; ".join(f"{k}: {len(v)}, e.g. {v[0]}" for k, v in kinds.items())
                              + "); select among the snapshots of one run")
     (at,) = kinds
+    if cache is not None:  # before any scoring: a score that cannot be kept would be lost
+        Path(cache).parent.mkdir(parents=True, exist_ok=True)
     text = cache.read_text() if cache is not None and cache.is_file() else ""
     simulator = source_digest()
     known = _parse_scores(text, at, simulator)

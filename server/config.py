@@ -24,7 +24,7 @@ class StudyDefaults(BaseSettings):
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="PREFNAV_", env_file=".env", extra="ignore")
 
-    data_dir: Path = Field(Path("data"), description="Where the SQLite file and logs live.")
+    data_dir: Path = Field(Path("data"), description="Where the SQLite file lives (logs go to stdout).")
     database_url: str | None = Field(None, description="Any SQLAlchemy URL; default sqlite:///DATA_DIR/prefnav.db")
     db_wait_s: float = Field(30.0, ge=0, description="How long the server waits at start for the database to accept a connection.")
     admin_token: str | None = Field(None, description="Experimenter token; generated and printed once if unset.")

@@ -2,12 +2,15 @@
 from __future__ import annotations
 
 import unicodedata
-from datetime import datetime
-from typing import Literal
+from datetime import datetime, timezone
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 Name = Field(min_length=1, max_length=100)
+# SQLite keeps no time zone: a time read back is naive, though it was stored in UTC. Marked as UTC,
+# every answer ends its times in "Z", and a browser does not read them as local time.
+UTCTime = Annotated[datetime, AfterValidator(lambda t: t if t.tzinfo else t.replace(tzinfo=timezone.utc))]
 
 
 class OptimizerSettings(BaseModel):
@@ -100,7 +103,7 @@ class StudyStatus(BaseModel):
     job: JobStatus | None
     settings: dict
     w_best: list[float] | None
-    created_at: datetime
+    created_at: UTCTime
 
 
 class VoteIn(BaseModel):
@@ -120,7 +123,7 @@ class VoteOut(BaseModel):
     query_id: int
     choice: str
     replayed: bool
-    created_at: datetime
+    created_at: UTCTime
 
 
 class Side(BaseModel):

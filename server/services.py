@@ -300,6 +300,9 @@ def status(session: Session, study: Study) -> dict:
         nxt = "start_iteration" if study.prepared > study.iteration else "wait_for_render"
     elif study.state == "ready":
         nxt = "start_validation"
+    elif study.state == "validating" and job is not None and job.kind == "validation" \
+            and job.status in ("pending", "running"):
+        nxt = "wait_for_render"  # the validation pairs are not there yet: nobody can vote
     else:
         nxt = {"collecting": "wait_for_votes", "training": "wait_for_training", "validating": "wait_for_votes",
                "done": "none"}.get(study.state, "none")

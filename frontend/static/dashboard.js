@@ -131,7 +131,8 @@
       : st.state === "training" ? `Training on iteration ${st.iteration}…`
       : st.iteration >= st.iterations ? "All iterations done" : `Start iteration ${st.iteration + 1}`;
     bv.disabled = st.next_action !== "start_validation";
-    bv.textContent = st.state === "validating" ? "Validation running" : st.state === "done" ? "Validation done" : "Start validation";
+    bv.textContent = st.state === "validating" ? (st.next_action === "wait_for_render" ? "Validation is rendering…" : "Validation running")
+      : st.state === "done" ? "Validation done" : "Start validation";
 
     renderParticipants(st);
     const key = [st.id, st.state, st.iteration, st.prepared, st.job && st.job.status].join("|");

@@ -50,7 +50,7 @@ def test_select_refuses_a_missing_checkpoint(tmp_path):
 
 
 def test_select_reuses_cached_scores_and_scores_only_new_checkpoints(tmp_path):
-    cache = tmp_path / "scores.jsonl"
+    cache = tmp_path / "not-yet" / "scores.jsonl"  # its folder is made, not a traceback after scoring
     first = _checkpoint(tmp_path / "p1.pt", 1)
     select([first], cache=cache)
     assert len(cache.read_text().splitlines()) == 1

@@ -137,7 +137,8 @@ def test_config_overrides_are_typed_and_checked():
     assert TrainConfig().target_entropy == -2.0  # the default itself is untouched
     for item, message in (("bogus=1", "unknown config key 'bogus'"), ("net=1", "unknown config key 'net'"),
                           ("fixed_params=mid_mid", "unknown config key"), ("net.bogus=3", "unknown config key"),
-                          ("layout_growth=5", "unknown config key 'layout_growth'"),
+                          ("layout_growth=5", "layout_growth is set with --layout-growth, not --set"),
+                          ("seed=1", "seed is set with --seed"), ("n_envs=4", "n_envs is set with --envs"),
                           ("batch_sequences=1.5", "not a valid int"), ("min_alpha=nan", "not a valid float"),
                           ("parallel_collection=yes", "not a valid bool"), ("min_alpha", "is not KEY=VALUE")):
         with pytest.raises(ValueError, match=message):

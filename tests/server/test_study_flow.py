@@ -110,6 +110,8 @@ def test_vote_replay_and_contradiction(server, admin):
     r2 = httpx.post(url + "/api/me/votes", headers=bearer(tok), json=body)
     assert r1.status_code == r2.status_code == 200
     assert r1.json()["vote_id"] == r2.json()["vote_id"] and r2.json()["replayed"] is True
+    # The replay reads the stored vote back (from SQLite: without a time zone), still in UTC.
+    assert r1.json()["created_at"] == r2.json()["created_at"] and r2.json()["created_at"].endswith("Z"), (r1.text, r2.text)
     r3 = httpx.post(url + "/api/me/votes", headers=bearer(tok), json={**body, "choice": "B", "request_id": "req-2"})
     assert r3.status_code == 409
     r4 = httpx.post(url + "/api/me/votes", headers=bearer(tok), json={**body, "choice": "C"})

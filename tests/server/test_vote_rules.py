@@ -107,3 +107,41 @@ def test_the_last_vote_closes_the_round_and_its_retry_is_still_a_replay(db, stud
     # The client did not see the answer and retries: acknowledged, not refused.
     assert vote(db, tok["bob"], qs["bob"][1], "B", "v3") == (*last[:3], True)
     assert n_votes(db) == 4
+
+
+def test_next_action_follows_a_whole_study_and_waits_for_the_validation_pairs(db):
+    """What the experimenter is told to do next, step by step, with the worker run by hand."""
+    worker = Worker(db, Renderer("scripted"))
+    with db.session() as s:
+        study, tokens = svc.create_study(s, "steps", ["ann"], **{**TINY, "validation_per_participant": 2})
+        study_id = study.id
+
+    def next_action():
+        with db.read_session() as r:
+            return svc.status(r, r.get(Study, study_id))["next_action"]
+
+    def vote_all(token):
+        with db.read_session() as r:
+            me = svc.participant_by_token(r, token)
+            open_ids = [q.id for q in r.scalars(select(Query).where(Query.participant_id == me.id,
+                                                                    *svc._open_queries(r.get(Study, study_id))))]
+        for i, qid in enumerate(open_ids):
+            vote(db, token, qid, request_id=f"{qid}-{i}")
+
+    (_, token), = tokens
+    assert next_action() == "wait_for_render"
+    assert worker.run_one()  # renders round 1
+    assert next_action() == "start_iteration"
+    start(db, study_id)
+    assert next_action() == "wait_for_votes"
+    vote_all(token)
+    assert next_action() == "wait_for_training"
+    assert worker.run_one()  # trains on round 1: the last iteration
+    assert next_action() == "start_validation"
+    with db.session() as s:
+        svc.start_validation(s, study_id)
+    assert next_action() == "wait_for_render"  # validation pairs not rendered: nothing to vote on
+    assert worker.run_one()
+    assert next_action() == "wait_for_votes"
+    vote_all(token)
+    assert state(db, study_id) == "done" and next_action() == "none"
