@@ -14,6 +14,7 @@ Prints one JSON object per measurement and writes them to benchmarks/results/ser
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import socket
@@ -41,11 +42,13 @@ def _free_port() -> int:
 
 
 def start_server(data_dir: Path, controller: str, http: str = "auto", loop: str = "auto",
-                 viser_port: int | None = None, worker_poll_s: float = 0.1) -> tuple[subprocess.Popen, str]:
+                 viser_port: int | None = None, worker_poll_s: float = 0.1,
+                 gc_freeze: bool | None = None) -> tuple[subprocess.Popen, str]:
     port = _free_port()
     env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
            "PREFNAV_CONTROLLER": controller, "PREFNAV_WORKER_POLL_S": str(worker_poll_s),
-           "PREFNAV_VISER_PORT": str(viser_port or _free_port())}
+           "PREFNAV_VISER_PORT": str(viser_port or _free_port()),
+           **({} if gc_freeze is None else {"PREFNAV_GC_FREEZE": str(gc_freeze).lower()})}
     proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--port", str(port),
                              "--log-level", "warning", "--http", http, "--loop", loop], env=env, cwd=ROOT)
     url = f"http://127.0.0.1:{port}"
@@ -159,6 +162,9 @@ def main() -> None:
     ap.add_argument("--http", default="auto", help="uvicorn's HTTP implementation (auto: httptools when installed)")
     ap.add_argument("--loop", default="auto", help="uvicorn's event loop (auto: uvloop when installed)")
     ap.add_argument("--controller", default=None, help="policy or scripted (default: policy if the checkpoint exists)")
+    ap.add_argument("--compare-gc-freeze", action="store_true",
+                    help="measure the vote latency first on a server with PREFNAV_GC_FREEZE=false (the reference), "
+                         "then as configured, in this run")
     args = ap.parse_args()
     for name in ("repeats", "latency_repeats", "participants", "pairs"):
         if getattr(args, name) < 1:
@@ -169,21 +175,30 @@ def main() -> None:
 
     controller = args.controller or ("policy" if DEFAULT_CHECKPOINT.is_file() else "scripted")
     out = []
-    with tempfile.TemporaryDirectory() as tmp:
-        proc, url = start_server(Path(tmp), controller, args.http, args.loop)
-        try:
-            for think in () if args.skip_latency else (0.0, args.think):
-                runs = [vote_latency(url, args.participants, args.pairs, think) for _ in range(args.latency_repeats)]
-                out.append({**runs[0], "repeats": len(runs),
-                            **{k: round(float(np.median([r[k] for r in runs])), 2) for k in ("p50_ms", "p99_ms", "max_ms")},
-                            "p99_ms_each": [r["p99_ms"] for r in runs]})
-                print(json.dumps(out[-1]), flush=True)
-            if not args.skip_turnaround:
-                out.append(turnaround(url, controller, args.repeats))
-                print(json.dumps(out[-1]), flush=True)
-        finally:
-            proc.terminate()
-            proc.wait(20)
+    from server.config import Settings
+
+    # The load's own full garbage collections (this process imported torch above) would stall its
+    # 50 threads and be counted as server latency; a browser has none of that.
+    gc.collect()
+    gc.freeze()
+    servers = ([False] if args.compare_gc_freeze and not args.skip_latency else []) + [None]
+    for gc_freeze in servers:
+        with tempfile.TemporaryDirectory() as tmp:
+            proc, url = start_server(Path(tmp), controller, args.http, args.loop, gc_freeze=gc_freeze)
+            frozen = Settings().gc_freeze if gc_freeze is None else gc_freeze
+            try:
+                for think in () if args.skip_latency else (0.0, args.think):
+                    runs = [vote_latency(url, args.participants, args.pairs, think) for _ in range(args.latency_repeats)]
+                    out.append({**runs[0], "gc_freeze": frozen, "repeats": len(runs),
+                                **{k: round(float(np.median([r[k] for r in runs])), 2) for k in ("p50_ms", "p99_ms", "max_ms")},
+                                "p99_ms_each": [r["p99_ms"] for r in runs]})
+                    print(json.dumps(out[-1]), flush=True)
+                if not args.skip_turnaround and gc_freeze is None:
+                    out.append({**turnaround(url, controller, args.repeats), "gc_freeze": frozen})
+                    print(json.dumps(out[-1]), flush=True)
+            finally:
+                proc.terminate()
+                proc.wait(20)
     # What "auto" resolved to: uvicorn takes httptools and uvloop when they are installed.
     http = args.http if args.http != "auto" else ("httptools" if find_spec("httptools") else "h11")
     loop = args.loop if args.loop != "auto" else ("uvloop" if find_spec("uvloop") else "asyncio")

@@ -1,6 +1,7 @@
 """The FastAPI application: settings, migrations at start, the worker, routes and pages."""
 from __future__ import annotations
 
+import gc
 import logging
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -57,6 +58,11 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
             app.state.viewer = StudyViewer(db, lambda: app.state.notify(), host=settings.viser_host or settings.host,
                                            port=settings.viser_port, admin_token=settings.admin_token).start()
             print(f"prefnav: participant viewer (viser) on port {app.state.viewer.port}", flush=True)
+        if settings.gc_freeze:
+            # A full collection walks every tracked object, ~130 ms for what start-up leaves,
+            # holding the GIL; they live as long as the server, so they are frozen out of it.
+            gc.collect()
+            gc.freeze()
         yield
         if app.state.viewer is not None:
             app.state.viewer.stop()

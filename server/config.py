@@ -42,6 +42,9 @@ class Settings(BaseSettings):
     cors_origins: list[str] = Field(default_factory=list, description="Allowed CORS origins; none by default.")
     job_attempts: int = Field(3, description="How often a failed job is retried before the study shows it failed.")
     worker_poll_s: float = 1.0
+    gc_freeze: bool = Field(
+        True, description="Exempt the objects made at start-up (torch, the policy, viser: ~300,000) from "
+                          "the garbage collector's full passes, each of which otherwise stalls every request.")
     run_worker: bool = Field(True, description="Run the background worker in this process (off for API-only replicas).")
 
     @field_validator("controller")
