@@ -185,7 +185,7 @@ def main() -> None:
     for gc_freeze in servers:
         with tempfile.TemporaryDirectory() as tmp:
             proc, url = start_server(Path(tmp), controller, args.http, args.loop, gc_freeze=gc_freeze)
-            frozen = Settings().gc_freeze if gc_freeze is None else gc_freeze
+            frozen = Settings(_env_file=ROOT / ".env").gc_freeze if gc_freeze is None else gc_freeze
             try:
                 for think in () if args.skip_latency else (0.0, args.think):
                     runs = [vote_latency(url, args.participants, args.pairs, think) for _ in range(args.latency_repeats)]

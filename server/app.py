@@ -50,8 +50,6 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         install_log_masking()  # uvicorn may have configured its loggers after create_app
-        if start_worker:
-            worker.start()
         if settings.viser_enabled:
             from server.viewer import StudyViewer
 
@@ -59,10 +57,18 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
                                            port=settings.viser_port, admin_token=settings.admin_token).start()
             print(f"prefnav: participant viewer (viser) on port {app.state.viewer.port}", flush=True)
         if settings.gc_freeze:
-            # A full collection walks every tracked object, ~130 ms for what start-up leaves,
-            # holding the GIL; they live as long as the server, so they are frozen out of it.
+            # A full collection walks every tracked object, ~145 ms for what start-up leaves,
+            # holding the GIL; they live as long as the server, so they are frozen out of it:
+            # the controller too (loaded now, not at the first render), and before the worker
+            # starts, so that no job's short-lived objects are frozen with them.
+            try:
+                renderer.controller  # noqa: B018 - loads it
+            except Exception:  # noqa: BLE001 - as before: the first job fails with it, on the dashboard
+                log.exception("could not load the controller at start")
             gc.collect()
             gc.freeze()
+        if start_worker:
+            worker.start()
         yield
         if app.state.viewer is not None:
             app.state.viewer.stop()

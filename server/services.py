@@ -412,5 +412,5 @@ def iso_utc(t: datetime | None) -> str | None:
         return None
     if t.tzinfo is None:
         t = t.replace(tzinfo=timezone.utc)
-    return t.isoformat()
+    return t.astimezone(timezone.utc).isoformat().replace("+00:00", "Z")  # as the schemas' UTCTime
 

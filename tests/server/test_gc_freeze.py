@@ -27,7 +27,8 @@ def _frozen_during_lifespan(settings: Settings) -> int:
 @pytest.mark.parametrize("freeze", [True, False])
 def test_start_up_objects_are_frozen_only_when_configured(tmp_path, freeze):
     gc.unfreeze()
-    settings = Settings(data_dir=tmp_path, viser_enabled=False, gc_freeze=freeze, admin_token="t" * 32)
+    settings = Settings(_env_file=None, data_dir=tmp_path, database_url=f"sqlite:///{tmp_path / 'prefnav.db'}",
+                        viser_enabled=False, gc_freeze=freeze, admin_token="t" * 32, controller="scripted")
     frozen = _frozen_during_lifespan(settings)
     if freeze:
         assert frozen > 10_000, frozen  # the imported modules, the app, the database engine ...
