@@ -293,8 +293,8 @@ def settings_differ(theirs, mine: dict) -> str:
     if not isinstance(theirs, dict):
         return ""
     parts = []
-    for key in sorted(set(theirs) | set(mine)):
-        if key in theirs and key in mine and theirs[key] != mine[key]:
+    for key in sorted(theirs.keys() & mine.keys()):
+        if theirs[key] != mine[key]:
             flag = OPTION_OF.get(key, {}).get(theirs[key])
             parts.append(f"it ran with {key}={theirs[key]}{f' ({flag})' if flag else ''}, this with {mine[key]}")
     return "".join(p + "; " for p in parts)

@@ -11,6 +11,12 @@ def utcnow() -> datetime:
     return datetime.now(timezone.utc)
 
 
+def as_utc(t: datetime) -> datetime:
+    """``t`` in UTC. SQLite keeps no time zone: a time read back is naive, though it was stored
+    in UTC; PostgreSQL gives it in the session's zone."""
+    return t.astimezone(timezone.utc) if t.tzinfo else t.replace(tzinfo=timezone.utc)
+
+
 class Base(DeclarativeBase):
     pass
 

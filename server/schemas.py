@@ -2,17 +2,16 @@
 from __future__ import annotations
 
 import unicodedata
-from datetime import datetime, timezone
+from datetime import datetime
 from typing import Annotated, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
+from server.models import as_utc
+
 Name = Field(min_length=1, max_length=100)
-# SQLite keeps no time zone: a time read back is naive, though it was stored in UTC; PostgreSQL
-# gives it in the session's zone. In UTC either way, every answer ends its times in "Z", and a
-# browser does not read them as local time.
-UTCTime = Annotated[datetime, AfterValidator(
-    lambda t: t.astimezone(timezone.utc) if t.tzinfo else t.replace(tzinfo=timezone.utc))]
+# In UTC, every answer ends its times in "Z", and a browser does not read them as local time.
+UTCTime = Annotated[datetime, AfterValidator(as_utc)]
 
 
 class OptimizerSettings(BaseModel):

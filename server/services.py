@@ -12,7 +12,7 @@ iteration 1 right after creation, iteration k+1 during training k). Any other mo
 """
 from __future__ import annotations
 
-from datetime import datetime, timezone
+from datetime import datetime
 
 import numpy as np
 from scipy.stats import binomtest
@@ -22,7 +22,7 @@ from sqlalchemy.orm import Session, selectinload
 
 from server.config import StudyDefaults
 from server.errors import Conflict, InvalidInput, NotFound
-from server.models import AppSecret, Job, OptimizerState, Participant, Query, Study, Vote, utcnow
+from server.models import AppSecret, Job, OptimizerState, Participant, Query, Study, Vote, as_utc, utcnow
 from server.security import hash_token, new_token
 from sim import params as P
 
@@ -410,7 +410,5 @@ def export_votes(session: Session, study: Study) -> list[dict]:
 def iso_utc(t: datetime | None) -> str | None:
     if t is None:
         return None
-    if t.tzinfo is None:
-        t = t.replace(tzinfo=timezone.utc)
-    return t.astimezone(timezone.utc).isoformat().replace("+00:00", "Z")  # as the schemas' UTCTime
+    return as_utc(t).isoformat().replace("+00:00", "Z")  # as the schemas' UTCTime
 

@@ -506,8 +506,8 @@ class StudyViewer:
                 self._set_visible(sess, False, nxt["message"] + ("" if done else "\n\nYou can keep this page open."))
                 # A page opened before any pair (or after the last) shows the study's layout,
                 # both sides empty, rather than a blank canvas; after a pair its scene stays.
-                layout = p.study.settings.get("layout")
-                if sess.layout_built is None and layout:
+                # (Checked first: a waiting page polls, and only its first poll needs the study.)
+                if sess.layout_built is None and (layout := p.study.settings.get("layout")):
                     self._build_static(sess, layout, ("A", "B"))
                 return
             q = nxt["query"]
