@@ -196,7 +196,10 @@ def _vote_until_done(http, tokens, utility, stats, rng, *, study, noise, admin, 
         if drive:
             st = _checked(http.get(f"/api/studies/{study}", headers=admin), f"GET /api/studies/{study}").json()
             if st["job"] and st["job"]["status"] == "failed":
-                raise BotsError(f"study {study}: job failed: {st['job']['error']}")
+                # Not retried here: the cause is the experimenter's to fix first.
+                reason = (st["job"]["error"] or "unknown error").splitlines()[0]  # then the traceback
+                raise BotsError(f"study {study}: job failed: {reason}\n"
+                                f"fix the cause, then retry it: POST /api/studies/{study}/retry, or the dashboard")
             if st["state"] == "done":
                 break
             path = {"start_iteration": "iterations", "start_validation": "validation"}.get(st["next_action"])

@@ -132,6 +132,15 @@ def start_validation(study_id: StudyId, request: Request, session: SessionDep, _
     return svc.status(session, st)
 
 
+@router.post("/studies/{study_id}/retry", response_model=StudyStatus, tags=["experimenter"])
+def retry_job(study_id: StudyId, request: Request, session: SessionDep, _: AdminDep):
+    """Run the study's failed background job again (after its cause is fixed); 409 if none failed."""
+    st = svc.retry_job(session, study_id)
+    session.commit()
+    request.app.state.notify()
+    return svc.status(session, st)
+
+
 @router.get("/studies/{study_id}/summary", tags=["experimenter"])
 def summary(study_id: StudyId, session: ReadSessionDep, _: AdminDep) -> dict:
     return svc.summary(session, svc.get_study(session, study_id))

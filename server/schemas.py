@@ -99,7 +99,10 @@ class StudyStatus(BaseModel):
     iteration: int
     iterations: int
     prepared: int
-    next_action: str
+    #: what the experimenter can do now; ``retry_job``: the latest job failed for good
+    #: (``job.error`` says why), ``POST /api/studies/{id}/retry`` runs it again
+    next_action: Literal["start_iteration", "wait_for_render", "wait_for_votes", "wait_for_training",
+                         "start_validation", "retry_job", "none"]
     progress: list[Progress]
     job: JobStatus | None
     settings: dict

@@ -122,9 +122,32 @@ def start_iteration(session: Session, study_id: int) -> Study:
         raise _conflict(study, f"all {total} iterations are done; start the validation")
     nxt = study.iteration + 1
     if study.prepared < nxt:
-        raise _conflict(study, f"iteration {nxt} is still being rendered; try again when the job is done")
+        raise _conflict(study, _failed_note(session, study)
+                        or f"iteration {nxt} is still being rendered; try again when the job is done")
     study.iteration = nxt
     study.state = "collecting"
+    session.flush()
+    return study
+
+
+def _failed_note(session: Session, study: Study) -> str | None:
+    """Why the study cannot move, when that is a job that failed for good, and what to do."""
+    job = latest_job(session, study.id)
+    if job is None or job.status != "failed":
+        return None
+    return (f"the {job.kind} job of iteration {job.iteration} failed after {job.attempts} attempts; "
+            f"fix its cause, then retry it (POST /api/studies/{study.id}/retry)")
+
+
+def retry_job(session: Session, study_id: int) -> Study:
+    """Queue the study's failed job again with a fresh count of attempts. Its last error stays
+    on it until the next attempt ends, so the status says what is being retried."""
+    study = get_study(session, study_id, lock=True)
+    job = latest_job(session, study.id)
+    if job is None or job.status != "failed":
+        what = "has no job yet" if job is None else f"has no failed job (its latest, {job.kind}, is {job.status})"
+        raise _conflict(study, f"nothing to retry: study {study_id} {what}")
+    job.status, job.attempts, job.progress = "pending", 0, 0.0
     session.flush()
     return study
 
@@ -296,7 +319,9 @@ def status(session: Session, study: Study) -> dict:
         progress.append({"name": p.name, "assigned": len(qs), "voted": sum(q.vote is not None for q in qs)})
     job = latest_job(session, study.id)
     total = study.settings["iterations"]
-    if study.state in ("draft", "ready") and study.iteration < total:
+    if job is not None and job.status == "failed":
+        nxt = "retry_job"  # nothing moves until it runs: its error is in the status
+    elif study.state in ("draft", "ready") and study.iteration < total:
         nxt = "start_iteration" if study.prepared > study.iteration else "wait_for_render"
     elif study.state == "ready":
         nxt = "start_validation"

@@ -100,15 +100,20 @@
     if (st) renderStudy(st);
   }
 
+  // A job's error is "Type: message" and then the traceback's last frames.
+  function firstLine(text) { return text ? text.split("\n")[0] : ""; }
+
   function jobText(job, st) {
     if (!job) return "No background job yet.";
     const what = {prepare: `rendering the pairs of iteration ${job.iteration}`,
       train: `training the utility net on iteration ${job.iteration}'s votes and rendering the next pairs`,
       validation: "rendering the validation pairs"}[job.kind] || `${job.kind} ${job.iteration}`;
-    if (job.status === "failed") return `⚠ Failed: ${what}, after ${job.attempts} attempts. Reason: ${job.error || "unknown"}`;
+    const reason = firstLine(job.error);
+    if (job.status === "failed") return `⚠ Failed: ${what}, after ${job.attempts} attempt${job.attempts === 1 ? "" : "s"}: ` +
+      `${reason || "unknown error"}. Fix the cause, then click "Retry the failed job".`;
     if (job.status === "running") return `⏳ Running: ${what}` + (job.progress ? ` (${Math.round(job.progress * 100)}%)` : "") +
-      (job.attempts > 1 ? `, attempt ${job.attempts}` : "") + (job.error ? `; last error: ${job.error}` : "");
-    if (job.status === "pending") return `⏳ Queued: ${what}` + (job.error ? `; retrying after: ${job.error}` : "");
+      (job.attempts > 1 ? `, attempt ${job.attempts}` : "") + (reason ? `; last error: ${reason}` : "");
+    if (job.status === "pending") return `⏳ Queued: ${what}` + (reason ? `; retrying after: ${reason}` : "");
     return `✓ Done: ${what}.`;
   }
 
@@ -120,11 +125,17 @@
     $("s-created").textContent = "created " + new Date(st.created_at).toLocaleString();
     $("s-job").textContent = jobText(st.job, st);
     $("s-job").className = "small " + (st.job && st.job.status === "failed" ? "error" : "");
+    const trace = st.job && st.job.error && st.job.status !== "done" ? st.job.error.split("\n").slice(1).join("\n").trim() : "";
+    $("s-job-trace").hidden = !trace;
+    if ($("s-job-trace-text").textContent !== trace) $("s-job-trace-text").textContent = trace;  // keeps it open
     const cfg = st.settings;
     $("s-settings").textContent = `· ${st.progress.length} participants, ${cfg.pairs_per_participant} pairs each, ` +
       `${cfg.agents} robots, ${cfg.steps} steps, ${cfg.layout}` + (cfg.auto_advance ? ", auto-advance" : "");
 
-    const bi = $("btn-iteration"), bv = $("btn-validation");
+    const bi = $("btn-iteration"), bv = $("btn-validation"), br = $("btn-retry");
+    // A job that failed for good stops the study until it is run again (after its cause is fixed).
+    const stuck = st.next_action === "retry_job";
+    br.hidden = !stuck; br.disabled = !stuck;
     bi.disabled = st.next_action !== "start_iteration";
     bi.textContent = st.next_action === "wait_for_render" ? `Iteration ${st.iteration + 1} is rendering…`
       : st.state === "collecting" ? `Collecting iteration ${st.iteration}…`
@@ -205,6 +216,7 @@
   }
   $("btn-iteration").addEventListener("click", (ev) => action(`/api/studies/${S.selected}/iterations`, ev.target));
   $("btn-validation").addEventListener("click", (ev) => action(`/api/studies/${S.selected}/validation`, ev.target));
+  $("btn-retry").addEventListener("click", (ev) => action(`/api/studies/${S.selected}/retry`, ev.target));
 
   async function exportAs(fmt) {
     const r = await fetch(`/api/studies/${S.selected}/export?format=${fmt}`, {headers: {"Authorization": "Bearer " + S.token}});

@@ -3,12 +3,13 @@ votes arrive, see the trained results, and replay a pair in the viewer."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 
 from prefnav_cli.bots_cmds import run_bots
-from tests.e2e.conftest import ADMIN, record_missing_files
-from tests.server.conftest import wait_for
+from tests.e2e.conftest import ADMIN, E2E_OPTIMIZER, ViewerServer, record_missing_files
+from tests.server.conftest import create_study, wait_for
 
 pytestmark = pytest.mark.e2e
 
@@ -38,7 +39,7 @@ def test_dashboard_creates_starts_and_shows_progress(browser, e2e_server, artifa
     form.locator("[name=steps]").fill("20")
     form.locator("[name=agents]").fill("3")
     form.locator("[name=controller]").select_option("scripted")
-    page.locator("details summary").click()
+    page.locator("#create-form details summary").click()
     form.locator("[name=n_update]").fill("150")
     form.locator("[name=n_sample]").fill("200")
     form.locator("[name=n_forward]").fill("10")
@@ -87,3 +88,45 @@ def test_dashboard_creates_starts_and_shows_progress(browser, e2e_server, artifa
     assert ADMIN not in e2e_server.log()
     for t in tokens:
         assert t not in e2e_server.log()
+
+
+def test_a_failed_job_is_retried_from_the_dashboard(browser, tmp_path, artifacts):
+    """The server points at a policy checkpoint that is not there: the first job fails, the
+    dashboard says so and offers a retry; once the file is in place, the retry renders the round."""
+    from playwright.sync_api import expect
+
+    from policies import DEFAULT_CHECKPOINT
+
+    if not DEFAULT_CHECKPOINT.is_file():
+        pytest.skip("the shipped policy checkpoint is missing")
+    checkpoint = tmp_path / "copied-later.pt"
+    srv = ViewerServer(tmp_path, {"PREFNAV_CONTROLLER": "policy", "PREFNAV_POLICY": str(checkpoint),
+                                  "PREFNAV_JOB_ATTEMPTS": "1"}).start()
+    try:
+        sid = create_study(srv.url, ["ann"], iterations=1, optimizer=E2E_OPTIMIZER)["id"]
+        wait_for(srv.url, sid, lambda s: s["job"]["status"] == "failed")
+        ctx = browser.new_context(viewport={"width": 1440, "height": 900})
+        page = ctx.new_page()
+        page.goto(f"{srv.url}/dashboard?study={sid}")
+        page.fill("#token", ADMIN)
+        page.click("#login-form button")
+        retry = page.locator("#btn-retry")
+        expect(retry).to_be_visible(timeout=20_000)
+        expect(page.locator("#s-state")).to_have_text("job failed")
+        expect(page.locator("#s-job")).to_contain_text("Failed: rendering the pairs of iteration 1")
+        expect(page.locator("#s-job")).to_contain_text(f"after 1 attempt: PolicyLoadError: no policy checkpoint at {checkpoint}.")
+        expect(page.locator("#s-job-trace")).to_be_visible()  # the frames, folded away
+        expect(page.locator("#btn-iteration")).to_be_disabled()
+        page.screenshot(path=str(artifacts / "dashboard-5-job-failed.png"), full_page=True)
+
+        shutil.copyfile(DEFAULT_CHECKPOINT, checkpoint)
+        retry.click()
+        start = page.locator("#btn-iteration")
+        expect(start).to_have_text("Start iteration 1", timeout=60_000)
+        expect(start).to_be_enabled()
+        expect(retry).to_be_hidden()
+        expect(page.locator("#s-job")).to_contain_text("Done")
+        expect(page.locator("#s-job-trace")).to_be_hidden()
+        ctx.close()
+    finally:
+        srv.stop()

@@ -9,7 +9,7 @@ from tests.server.conftest import bearer, create_study, wait_for
 ADMIN_ENDPOINTS = [
     ("GET", "/api/studies"), ("POST", "/api/studies"), ("GET", "/api/studies/{sid}"),
     ("POST", "/api/studies/{sid}/iterations"), ("GET", "/api/studies/{sid}/iterations/1"),
-    ("POST", "/api/studies/{sid}/validation"), ("GET", "/api/studies/{sid}/summary"),
+    ("POST", "/api/studies/{sid}/validation"), ("POST", "/api/studies/{sid}/retry"), ("GET", "/api/studies/{sid}/summary"),
     ("GET", "/api/studies/{sid}/export"), ("GET", "/api/trajectories/{tid}"),
 ]
 
