@@ -1,4 +1,4 @@
-"""``prefnav serve`` and ``prefnav study create``."""
+"""``prefnav serve`` and ``prefnav study create|status|retry``."""
 from __future__ import annotations
 
 from typing import Optional
@@ -99,6 +99,93 @@ def study_create(
         typer.echo(f"  {n}: {settings.base_url}/p/{t}")
     src = "PREFNAV_ADMIN_TOKEN" if settings.admin_token else "the token `prefnav serve` printed at its first start"
     typer.echo(f"experimenter API: {settings.base_url}/api, admin token from {src}")
+
+
+def _study_db():
+    """The database of the current settings, migrated (as ``prefnav serve`` would)."""
+    from server.db import Database
+    from server.migrate import DatabaseUnreachable, upgrade
+
+    settings = _settings()
+    try:
+        upgrade(settings.url)
+    except DatabaseUnreachable as exc:
+        typer.echo(f"prefnav study: {exc}", err=True)
+        raise typer.Exit(1) from None
+    return Database(settings.url)
+
+
+def _job_line(job: dict | None) -> str:
+    if job is None:
+        return "no job yet"
+    line = f"{job['kind']} job of iteration {job['iteration']}: {job['status']}"
+    if job["status"] in ("pending", "running") and job["attempts"]:
+        line += f" (attempt {job['attempts'] + (job['status'] == 'pending')})"
+    if job["status"] == "failed":
+        line += f" after {job['attempts']} attempt{'s' if job['attempts'] != 1 else ''}"
+    return line
+
+
+@study_app.command("status")
+def study_status(
+    study_id: Optional[int] = typer.Argument(None, min=1, help="One study, in full (default: every study, a line each)."),
+):
+    """Where each study stands: state, round, what to do next, the latest background job."""
+    from sqlalchemy import select
+
+    from server import services as svc
+    from server.errors import NotFound
+    from server.models import Study
+
+    db = _study_db()
+    try:
+        with db.read_session() as r:
+            if study_id is None:
+                rows = [svc.status(r, st) for st in r.scalars(select(Study).order_by(Study.id)).all()]
+            else:
+                try:
+                    rows = [svc.status(r, svc.get_study(r, study_id))]
+                except NotFound as exc:
+                    raise typer.BadParameter(exc.message, param_hint="STUDY_ID") from None
+    finally:
+        db.dispose()
+    if not rows:
+        typer.echo("no studies yet: prefnav study create, or the dashboard")
+    for st in rows:
+        typer.echo(f"study {st['id']} '{st['name']}': {st['state']}, iteration {st['iteration']} of {st['iterations']}, "
+                   f"next: {st['next_action']}; {_job_line(st['job'])}")
+        if study_id is None:
+            continue
+        for p in st["progress"]:
+            typer.echo(f"  {p['name']}: {p['voted']} of {p['assigned']} votes this round")
+        if st["w_best"] is not None:
+            typer.echo(f"  w_best: {svc.P.describe(st['w_best'])}")
+        if st["job"] and st["job"]["error"] and st["job"]["status"] != "done":
+            typer.echo("  last error: " + st["job"]["error"].rstrip().replace("\n", "\n    "))
+        if st["next_action"] == "retry_job":
+            typer.echo(f"  fix the cause, then: prefnav study retry {st['id']}")
+
+
+@study_app.command("retry")
+def study_retry(study_id: int = typer.Argument(..., min=1, help="The study whose failed job should run again.")):
+    """Run a study's failed background job again (after its cause is fixed), with a fresh count of attempts."""
+    from server import services as svc
+    from server.errors import Conflict, NotFound
+
+    db = _study_db()
+    try:
+        with db.session() as s:
+            study = svc.retry_job(s, study_id)
+            job = svc.status(s, study)["job"]
+    except NotFound as exc:
+        raise typer.BadParameter(exc.message, param_hint="STUDY_ID") from None
+    except Conflict as exc:
+        typer.echo(f"prefnav study retry: {exc.message}", err=True)
+        raise typer.Exit(1) from None
+    finally:
+        db.dispose()
+    typer.echo(f"study {study_id}: the {job['kind']} job of iteration {job['iteration']} is queued again; "
+               "a running server's worker picks it up at its next poll")
 
 
 app.add_typer(study_app, name="study")

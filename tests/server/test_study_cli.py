@@ -1,0 +1,75 @@
+"""`prefnav study create|status|retry` on a real database brought up by the real migrations,
+with the worker run by hand in between (as a running server's would)."""
+from __future__ import annotations
+
+import shutil
+
+import pytest
+from typer.testing import CliRunner
+
+from policies import DEFAULT_CHECKPOINT
+from prefnav_cli.main import app
+from server.db import Database
+from server.render import Renderer
+from server.worker import Worker
+from tests.server.conftest import database_url_for
+
+
+@pytest.fixture
+def cli(tmp_path, monkeypatch):
+    """Runs ``prefnav study ...`` against a fresh database of its own (no ``.env`` read)."""
+    monkeypatch.chdir(tmp_path)
+    url = database_url_for(tmp_path) or f"sqlite:///{tmp_path / 'prefnav.db'}"
+    env = {"PREFNAV_DATABASE_URL": url, "PREFNAV_PUBLIC_URL": "http://study.example"}
+
+    def run(*args: str):
+        result = CliRunner().invoke(app, ["study", *args], env=env)
+        return result.exit_code, " ".join(result.output.replace("│", " ").split())
+
+    run.url = url
+    return run
+
+
+def test_bad_options_are_refused_by_name_and_create_nothing(cli):
+    code, out = cli("create", "--name", "x", "--participants", "ann", "--controller", "moon")
+    assert code == 2 and "--controller" in out, out
+    code, out = cli("create", "--name", "x", "--participants", "ann,ann")
+    assert code == 2 and "--participants" in out, out
+    assert cli("status") == (0, "no studies yet: prefnav study create, or the dashboard")
+    code, out = cli("status", "7")
+    assert code == 2 and "STUDY_ID" in out and "no study with id 7" in out, out
+    code, out = cli("retry", "7")
+    assert code == 2 and "STUDY_ID" in out and "no study with id 7" in out, out
+
+
+@pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="the shipped policy checkpoint is missing")
+def test_status_shows_a_failed_job_and_retry_runs_it_again(cli, tmp_path):
+    code, out = cli("create", "--name", "cafe pilot", "--participants", "ann,bob", "--iterations", "1",
+                    "--pairs", "1", "--steps", "20", "--agents", "2", "--controller", "policy")
+    assert code == 0, out
+    assert out.count("http://study.example/p/") == 2 and "study 1 'cafe pilot' created" in out
+    assert cli("status") == (0, "study 1 'cafe pilot': draft, iteration 0 of 1, next: wait_for_render; "
+                                "prepare job of iteration 1: pending")
+
+    db = Database(cli.url)
+    checkpoint = tmp_path / "copied-later.pt"
+    worker = Worker(db, Renderer("policy", checkpoint), attempts=1)
+    try:
+        assert worker.run_one()  # fails: no checkpoint there
+        code, out = cli("status", "1")
+        assert code == 0
+        assert "next: retry_job; prepare job of iteration 1: failed after 1 attempt" in out, out
+        assert f"last error: PolicyLoadError: no policy checkpoint at {checkpoint}" in out
+        assert "ann: 0 of 0 votes this round" in out and out.endswith("fix the cause, then: prefnav study retry 1")
+
+        shutil.copyfile(DEFAULT_CHECKPOINT, checkpoint)
+        code, out = cli("retry", "1")
+        assert code == 0 and "the prepare job of iteration 1 is queued again" in out, out
+        code, out = cli("retry", "1")
+        assert code == 1 and "nothing to retry: study 1 has no failed job (its latest, prepare, is pending)" in out, out
+        assert worker.run_one()
+    finally:
+        db.dispose()
+    code, out = cli("status")
+    assert (code, out) == (0, "study 1 'cafe pilot': draft, iteration 0 of 1, next: start_iteration; "
+                              "prepare job of iteration 1: done")
