@@ -221,6 +221,16 @@ class PairData:
     def steps(self) -> int:
         return max(s.steps for s in self.sides.values())
 
+    # Both sides share one layout and one time step: a query's two runs are rendered together,
+    # and a replay of trajectories that differ in either is refused (``StudyViewer._load_replay``).
+    @property
+    def layout(self) -> str:
+        return next(iter(self.sides.values())).layout
+
+    @property
+    def dt(self) -> float:
+        return next(iter(self.sides.values())).dt
+
 
 @dataclass
 class PairProgress:
@@ -542,6 +552,13 @@ class StudyViewer:
             except LookupError as exc:
                 self._show_invalid(sess, str(exc))
                 return
+        for what in ("layout", "dt"):
+            values = {getattr(sd, what) for sd in sides.values()}
+            if len(values) > 1:  # one scene and one clock show both sides
+                shown = ", ".join(f"#{sd.trajectory_id}: {getattr(sd, what)}" for sd in sides.values())
+                self._show_invalid(sess, f"These trajectories differ in {'layout' if what == 'layout' else 'time step'} "
+                                         f"({shown}): replay them one at a time.")
+                return
         ids = ", ".join(f"{n} = #{sd.trajectory_id}" for n, sd in sides.items())
         wtxt = "\n".join(f"- **{n}**: " + ", ".join(f"{nm.removeprefix('w_')} {x:.2f}{(' ' + u) if u else ''}"
                                                     for nm, x, u in zip(P.NAMES, sd.w, P.UNITS))
@@ -569,14 +586,14 @@ class StudyViewer:
         g = sess.gui
         g["status"].content = f"### {pair.title}\n{pair.subtitle}" + self._saved_line(sess)
         self._set_visible(sess, True, None)
-        dt = next(iter(pair.sides.values())).dt
+        dt = pair.dt
         g["slider"].value = 0.0  # first, so the old value never exceeds the new maximum
         g["slider"].max = round(pair.steps * dt, 2)
         g["slider"].step = dt
         g["slider"].value = round(sess.step * dt, 2)
         g["speed"].label = f"Speed: {progress.speed}"
         g["play"].label, g["play"].icon = "Play", _icon("PLAYER_PLAY")
-        self._build_static(sess, next(iter(pair.sides.values())).layout, tuple(pair.sides))
+        self._build_static(sess, pair.layout, tuple(pair.sides))
         self._build_dynamic(sess, pair)
         self._build_plots(sess, pair)
         self._update_vote_ui(sess)
@@ -775,7 +792,7 @@ class StudyViewer:
         g = sess.gui
         k = int(round(sess.step)) - 1
         g["numbers"].content = numbers_html(pair.sides, k)
-        dt = next(iter(pair.sides.values())).dt
+        dt = pair.dt
         g["clock"].content = f"**{sess.step * dt:.1f} s** of {pair.steps * dt:.1f} s · step {int(round(sess.step))} of {pair.steps}"
         g["slider"].value = round(sess.step * dt, 2)  # our own updates are ignored by _scrub
         for side, sd in pair.sides.items():
@@ -795,7 +812,7 @@ class StudyViewer:
         pair = sess.pair
         if pair is None or not sess.gui["plots"]:
             return
-        dt = next(iter(pair.sides.values())).dt
+        dt = pair.dt
         k = max(int(round(sess.step)), 1)
         x = np.arange(1, k + 1, dtype=np.float64) * dt
         for key, plot in sess.gui["plots"].items():
@@ -832,7 +849,7 @@ class StudyViewer:
         with sess.lock:
             if sess.pair is None:
                 return
-            dt = next(iter(sess.pair.sides.values())).dt
+            dt = sess.pair.dt
             sess.step = float(np.clip(event.target.value / dt, 0, sess.pair.steps))
             sess.progress.step = sess.step
             sess.dirty_frame = sess.dirty_numbers = sess.dirty_plots = True
@@ -913,7 +930,7 @@ class StudyViewer:
             if pair is None:
                 return
             if sess.playing:
-                dt = next(iter(pair.sides.values())).dt
+                dt = pair.dt
                 was_ok = sess.can_vote
                 sess.step, sess.progress.watched = advance_playback(
                     sess.step, sess.progress.watched, elapsed, SPEEDS[sess.progress.speed], dt, pair.steps)
