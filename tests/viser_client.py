@@ -5,6 +5,8 @@ sends. Server-to-client frames are two little-endian sizes, a zstd-compressed ms
 """
 from __future__ import annotations
 
+import asyncio
+
 import msgspec
 import zstandard
 
@@ -41,3 +43,31 @@ def gui_uuid(messages: list[dict], kind: str, label: str) -> str | None:
 def moved_robots(messages: list[dict], side: str = "A") -> bool:
     return any(m.get("type") == "SceneNodeUpdateMessage" and m.get("name") == f"/{side}/robots"
                and "batched_positions" in m.get("updates", {}) for m in messages)
+
+
+class SceneReader:
+    """What one client was sent: scene node names and markdown texts, frame by frame."""
+
+    def __init__(self, ws):
+        self.ws, self.names, self.texts = ws, set(), []
+
+    def _take(self, raw: bytes) -> None:
+        for m in decode(raw):
+            if isinstance(m.get("name"), str):
+                self.names.add(m["name"])
+            content = m.get("props", {}).get("_markdown") or m.get("updates", {}).get("_markdown")
+            if isinstance(content, str):
+                self.texts.append(content)
+
+    async def until_text(self, marker: str, timeout: float = 30.0) -> None:
+        """Reads until a markdown text containing ``marker`` has come."""
+        while not any(marker in t for t in self.texts):
+            self._take(await asyncio.wait_for(self.ws.recv(), timeout))
+
+    async def settle(self, quiet: float = 1.0) -> None:
+        """Reads on until nothing has come for ``quiet`` seconds (what was still in flight)."""
+        try:
+            while True:
+                self._take(await asyncio.wait_for(self.ws.recv(), quiet))
+        except asyncio.TimeoutError:
+            pass

@@ -18,33 +18,21 @@ from server.render import Renderer  # noqa: E402
 from server.viewer import StudyViewer  # noqa: E402
 from server.worker import Worker  # noqa: E402
 from tests.server.conftest import TINY_STUDY  # noqa: E402
-from tests.viser_client import camera, decode  # noqa: E402
+from tests.viser_client import SceneReader, camera  # noqa: E402
 
 ADMIN = "replay-admin-token"
 
 
 async def _until(viewer: StudyViewer, path: str, marker: str) -> tuple[set[str], list[str]]:
-    """Scene node names and markdown texts sent until a text containing ``marker``."""
-    names, texts = set(), []
+    """Scene node names and markdown texts sent until a text containing ``marker``, and what
+    was in flight after it (the text comes before the scene is built)."""
     async with websockets.connect(f"ws://127.0.0.1:{viewer.port}{path}",
                                   subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
         await ws.send(camera())
-        while not any(marker in t for t in texts):
-            for m in decode(await asyncio.wait_for(ws.recv(), 30)):
-                if isinstance(m.get("name"), str):
-                    names.add(m["name"])
-                content = m.get("props", {}).get("_markdown") or m.get("updates", {}).get("_markdown")
-                if isinstance(content, str):
-                    texts.append(content)
-        # The text comes before the scene is built: read on briefly for what is in flight.
-        try:
-            while True:
-                for m in decode(await asyncio.wait_for(ws.recv(), 1.0)):
-                    if isinstance(m.get("name"), str):
-                        names.add(m["name"])
-        except asyncio.TimeoutError:
-            pass
-    return names, texts
+        seen = SceneReader(ws)
+        await seen.until_text(marker)
+        await seen.settle()
+    return seen.names, seen.texts
 
 
 def test_replay_plays_a_pair_and_refuses_trajectories_of_two_layouts(migrated_db):

@@ -13,34 +13,21 @@ websockets = pytest.importorskip("websockets")
 from server import services as svc  # noqa: E402
 from server.viewer import StudyViewer  # noqa: E402
 from tests.server.conftest import TINY_STUDY  # noqa: E402
-from tests.viser_client import camera, decode  # noqa: E402
+from tests.viser_client import SceneReader, camera  # noqa: E402
 
 
 async def _scene_until_waiting(viewer: StudyViewer, token: str) -> tuple[set[str], list[str], str | None]:
     """Names of the scene nodes sent, the markdown texts up to the waiting heading, and the
     layout the server holds as built (read before disconnecting, which drops the session)."""
-    names, texts = set(), []
     async with websockets.connect(f"ws://127.0.0.1:{viewer.port}/{token}",
                                   subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
         await ws.send(camera())
-        while not any("Not started yet" in t for t in texts):
-            for m in decode(await asyncio.wait_for(ws.recv(), 30)):
-                if isinstance(m.get("name"), str):
-                    names.add(m["name"])
-                content = m.get("props", {}).get("_markdown") or m.get("updates", {}).get("_markdown")
-                if isinstance(content, str):
-                    texts.append(content)
-        # The scene is built before the heading is set; read on briefly for anything in flight.
-        try:
-            while True:
-                for m in decode(await asyncio.wait_for(ws.recv(), 1.0)):
-                    if isinstance(m.get("name"), str):
-                        names.add(m["name"])
-        except asyncio.TimeoutError:
-            pass
+        seen = SceneReader(ws)
+        await seen.until_text("Not started yet")
+        await seen.settle()  # the scene is built before the heading is set
         (sess,) = viewer.sessions.values()
         built = sess.layout_built
-    return names, texts, built
+    return seen.names, seen.texts, built
 
 
 @pytest.mark.parametrize("layout", ["cafe", "structured"])
