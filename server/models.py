@@ -3,8 +3,14 @@ from __future__ import annotations
 
 from datetime import datetime, timezone
 
-from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Integer, LargeBinary, String, Text, UniqueConstraint
+from sqlalchemy import (JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, Integer, LargeBinary, String, Text,
+                        UniqueConstraint)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+
+#: Env seeds grow with the study seed (``server.worker.env_seed``) past 32 bits; SQLite's
+#: INTEGER already holds 64 (migration 0002 widens the column on other databases only).
+EnvSeed = BigInteger().with_variant(Integer(), "sqlite")
 
 
 def utcnow() -> datetime:
@@ -63,7 +69,7 @@ class Trajectory(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     study_id: Mapped[int] = mapped_column(ForeignKey("study.id", ondelete="CASCADE"), index=True)
     w: Mapped[list] = mapped_column(JSON)
-    env_seed: Mapped[int] = mapped_column(Integer)
+    env_seed: Mapped[int] = mapped_column(EnvSeed)
     controller: Mapped[str] = mapped_column(String(64))
     data: Mapped[bytes] = mapped_column(LargeBinary)  #: sim.trajectory file format
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
@@ -84,7 +90,7 @@ class Query(Base):
     w1: Mapped[list] = mapped_column(JSON)
     w2: Mapped[list] = mapped_column(JSON)
     first_is_a: Mapped[bool] = mapped_column(Boolean)
-    env_seed: Mapped[int] = mapped_column(Integer)
+    env_seed: Mapped[int] = mapped_column(EnvSeed)
     traj1_id: Mapped[int] = mapped_column(ForeignKey("trajectory.id"))
     traj2_id: Mapped[int] = mapped_column(ForeignKey("trajectory.id"))
     shown_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)

@@ -379,14 +379,16 @@ def summary(session: Session, study: Study) -> dict:
         # top candidate is w_best.
         W = opt.collected_params
         mu, sd = opt.mean_std(W)
-        queried = {}
+        queried, judged = {}, {}  # rendered into a query (voted or not); in a voted one
         for q in session.scalars(select(Query).where(Query.study_id == study.id, Query.kind == OPTIMIZE)).all():
             for w in (q.w1, q.w2):
                 key = tuple(np.round(w, 9))
                 queried[key] = queried.get(key, 0) + 1
+                judged[key] = judged.get(key, 0) + (q.vote is not None)
         for w, m, s in zip(W, mu, sd):
+            key = tuple(np.round(w, 9))
             candidates.append({"w": [float(x) for x in w], "mu": float(m), "sigma": float(s),
-                               "times_queried": queried.get(tuple(np.round(w, 9)), 0)})
+                               "times_queried": queried.get(key, 0), "times_judged": judged.get(key, 0)})
         candidates.sort(key=lambda c: -c["mu"])
     votes_per = {p.name: 0 for p in study.participants}
     agree = total = 0

@@ -306,10 +306,10 @@
 
     $("cand-count").textContent = `(${sm.candidates.length}, highest μ first)`;
     $("cand-head").innerHTML = "<tr><th class=num>#</th>" + names.map((n) => `<th class=num>${n.replace("w_", "")}</th>`).join("") +
-      "<th class=num>μ ± σ</th><th class=num>queried</th></tr>";
+      "<th class=num>μ ± σ</th><th class=num title='votes on pairs with this w (rendered pairs not yet voted on in brackets)'>judged</th></tr>";
     $("cand-body").innerHTML = sm.candidates.map((c, j) => `<tr${isBest(c.w) ? ' style="background:#fef2f2"' : ""}><td class=num>${j + 1}</td>` +
       c.w.map((x) => `<td class=num>${x.toFixed(2)}</td>`).join("") +
-      `<td class=num>${c.mu.toFixed(3)} ± ${c.sigma.toFixed(3)}</td><td class=num>${c.times_queried}</td></tr>`).join("");
+      `<td class=num>${c.mu.toFixed(3)} ± ${c.sigma.toFixed(3)}</td><td class=num>${c.times_judged}${c.times_queried > c.times_judged ? ` (+${c.times_queried - c.times_judged})` : ""}</td></tr>`).join("");
   }
 
   // ------------------------------------------------------------------ pairs and replays

@@ -73,6 +73,9 @@ def test_full_study_two_iterations_and_validation(server, admin):
     assert 0.0 <= lo <= summ["validation"]["rate"] <= hi <= 1.0
     assert [h["iteration"] for h in summ["history"]] == [1, 2]
     assert summ["preferences_fitted"] == 20  # two iterations of 10 votes; validation votes are not fitted
+    # Every optimisation query paired two candidates, and every one was voted on.
+    assert sum(c["times_judged"] for c in summ["candidates"]) == 2 * 20
+    assert all(c["times_queried"] == c["times_judged"] for c in summ["candidates"])
 
     exp = httpx.get(f"{url}/api/studies/{sid}/export?format=json", headers=admin).json()
     assert len(exp["votes"]) == 30
@@ -122,3 +125,13 @@ def test_vote_replay_and_contradiction(server, admin):
     assert [v["query_id"] for v in exp["votes"]] == [nxt["query_id"]]
     # The next pair is the participant's second one.
     assert httpx.get(url + "/api/me/next", headers=bearer(tok)).json()["pair_number"] == 2
+
+
+def test_the_largest_study_seed_renders_and_is_stored(server, admin):
+    """Env seeds grow with the study seed past 32 bits; PostgreSQL's INTEGER refused them, and
+    the study could never render (migration 0002)."""
+    sid = create_study(server.url, ["ann"], iterations=1, seed=2**31 - 1)["id"]
+    wait_for(server.url, sid, lambda s: s["prepared"] >= 1)
+    queries = httpx.get(f"{server.url}/api/studies/{sid}/iterations/1", headers=admin).json()["queries"]
+    seeds = [q["env_seed"] for q in queries]
+    assert min(seeds) > 2**31 and len(set(seeds)) == len(seeds), seeds
