@@ -226,7 +226,8 @@ class Worker:
             else:
                 st.w_best = [float(x) for x in opt.best()]
                 if st.state == "training":
-                    st.state = "ready"
+                    # Without validation judgements there is nothing left to start.
+                    st.state = "ready" if int(st.settings["validation_per_participant"]) > 0 else "done"
 
     def _validation(self, job: Job) -> None:
         """w_best against uniform w; w_best re-rendered with a fresh seed for every judgement."""

@@ -9,7 +9,7 @@ import pytest
 from sqlalchemy import func, select
 
 from server import services as svc
-from server.models import Query, Study, Vote
+from server.models import Participant, Query, Study, Vote
 from server.render import Renderer
 from server.worker import Worker
 from tests.server.conftest import TINY_STUDY as TINY
@@ -145,3 +145,26 @@ def test_next_action_follows_a_whole_study_and_waits_for_the_validation_pairs(db
     assert next_action() == "wait_for_votes"
     vote_all(token)
     assert state(db, study_id) == "done" and next_action() == "none"
+
+
+def test_a_study_without_validation_is_done_after_its_last_iteration(db):
+    """validation_per_participant = 0: after the last round's training the study ends, instead
+    of offering a validation that start_validation must refuse (found by review)."""
+    worker = Worker(db, Renderer("scripted"))
+    with db.session() as s:
+        study, tokens = svc.create_study(s, "no validation", ["ann"], **{**TINY, "validation_per_participant": 0})
+        study_id = study.id
+    assert worker.run_one()
+    start(db, study_id)
+    (_, token), = tokens
+    with db.read_session() as r:
+        me = svc.participant_by_token(r, token)
+        open_ids = [q.id for q in r.scalars(select(Query).where(Query.participant_id == me.id))]
+    for qid in open_ids:
+        vote(db, token, qid, request_id=f"r{qid}")
+    assert worker.run_one()  # trains on the only round
+    with db.read_session() as r:
+        st = svc.status(r, r.get(Study, study_id))
+        nxt = svc.next_for(r, r.get(Participant, me.id))
+    assert (st["state"], st["next_action"]) == ("done", "none") and st["w_best"] is not None
+    assert nxt["status"] == "done"
