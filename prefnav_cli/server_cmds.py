@@ -9,9 +9,13 @@ app = typer.Typer()
 
 
 def _settings(**overrides):
-    from server.config import Settings
+    from server.config import Settings, SettingsError, load
 
-    return Settings(**{k: v for k, v in overrides.items() if v is not None})
+    try:
+        return load(Settings, **{k: v for k, v in overrides.items() if v is not None})
+    except SettingsError as exc:
+        typer.echo(f"prefnav: {exc}", err=True)
+        raise typer.Exit(2) from None
 
 
 @app.command()
@@ -26,15 +30,16 @@ def serve(
 
     from server.app import create_app
     from server.models import Study
+    from server.config import SettingsError
     from server.migrate import DatabaseUnreachable
     from server.services import create_study
 
     settings = _settings(host=host, port=port)
     try:
         app_ = create_app(settings)
-    except DatabaseUnreachable as exc:
+    except (DatabaseUnreachable, SettingsError) as exc:
         typer.echo(f"prefnav serve: {exc}", err=True)
-        raise typer.Exit(1) from None
+        raise typer.Exit(2 if isinstance(exc, SettingsError) else 1) from None
     if demo:
         with app_.state.db.session() as s:
             if s.scalars(select(Study)).first() is None:

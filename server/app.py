@@ -12,7 +12,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.engine import make_url
 
 from server.api import router
-from server.config import Settings, get_settings
+from server.config import Settings, StudyDefaults, get_settings, load
 from server.db import Database
 from server.errors import ServiceError
 from server.migrate import upgrade, wait_for_database
@@ -28,6 +28,7 @@ FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
 
 def create_app(settings: Settings | None = None, start_worker: bool | None = None) -> FastAPI:
     settings = settings or get_settings()
+    load(StudyDefaults)  # a bad PREFNAV_STUDY_* stops the start, not every later POST /api/studies
     if start_worker is None:
         start_worker = settings.run_worker
     settings.data_dir.mkdir(parents=True, exist_ok=True)

@@ -3,9 +3,27 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal, TypeVar
 
-from pydantic import Field, field_validator
+from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+#: The range of each numeric study setting: of the defaults below and of a study's own values
+#: (``server.schemas.StudyCreate``).
+STUDY_LIMITS: dict[str, tuple[int, int]] = {
+    "agents": (1, 20), "steps": (10, 2000), "pairs_per_participant": (1, 20), "iterations": (1, 50),
+    "validation_per_participant": (0, 50),
+}
+Layout = Literal["cafe", "structured", "unstructured", "mixed"]
+
+
+def bounded(name: str, default: int | None):
+    lo, hi = STUDY_LIMITS[name]
+    return Field(default, ge=lo, le=hi)
+
+
+class SettingsError(ValueError):
+    """A ``PREFNAV_*`` variable (or ``.env`` line) the server cannot run with; says which."""
 
 
 class StudyDefaults(BaseSettings):
@@ -13,12 +31,26 @@ class StudyDefaults(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="PREFNAV_STUDY_", env_file=".env", extra="ignore")
 
-    layout: str = "cafe"
-    agents: int = 10
-    steps: int = 500
-    pairs_per_participant: int = 2
-    iterations: int = 10
-    validation_per_participant: int = 6
+    layout: Layout = "cafe"
+    agents: int = bounded("agents", 10)
+    steps: int = bounded("steps", 500)
+    pairs_per_participant: int = bounded("pairs_per_participant", 2)
+    iterations: int = bounded("iterations", 10)
+    validation_per_participant: int = bounded("validation_per_participant", 6)
+
+
+S = TypeVar("S", bound=BaseSettings)
+
+
+def load(cls: type[S], **overrides) -> S:
+    """``cls(**overrides)``, with an invalid variable reported by its name and value."""
+    try:
+        return cls(**overrides)
+    except ValidationError as exc:
+        prefix = cls.model_config.get("env_prefix", "")
+        wrong = "; ".join(f"{prefix}{'_'.join(map(str, e['loc'])).upper()}={e.get('input')!r}: {e['msg']}"
+                          for e in exc.errors())
+        raise SettingsError(f"invalid setting: {wrong} (from the environment or .env)") from None
 
 
 class Settings(BaseSettings):
@@ -40,8 +72,8 @@ class Settings(BaseSettings):
     policy: Path | None = Field(None, description="Policy checkpoint; default the shipped one.")
     controller: str = Field("policy", description="'policy' (the checkpoint) or 'scripted'.")
     cors_origins: list[str] = Field(default_factory=list, description="Allowed CORS origins; none by default.")
-    job_attempts: int = Field(3, description="How often a failed job is retried before the study shows it failed.")
-    worker_poll_s: float = 1.0
+    job_attempts: int = Field(3, ge=1, description="How often a failed job is retried before the study shows it failed.")
+    worker_poll_s: float = Field(1.0, gt=0)
     gc_freeze: bool = Field(
         True, description="Exempt the objects made at start-up (torch, the policy, viser: ~300,000) from "
                           "the garbage collector's full passes, each of which otherwise stalls every request.")
@@ -67,4 +99,4 @@ class Settings(BaseSettings):
 
 @lru_cache
 def get_settings() -> Settings:
-    return Settings()
+    return load(Settings)

@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
+from server.config import Layout, bounded
 from server.models import as_utc
 
 Name = Field(min_length=1, max_length=100)
@@ -35,12 +36,12 @@ class StudyCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(min_length=1, max_length=200)
     participants: list[str] = Field(min_length=1, max_length=100)
-    layout: Literal["cafe", "structured", "unstructured", "mixed"] | None = None
-    agents: int | None = Field(None, ge=1, le=20)
-    steps: int | None = Field(None, ge=10, le=2000)
-    pairs_per_participant: int | None = Field(None, ge=1, le=20)
-    iterations: int | None = Field(None, ge=1, le=50)
-    validation_per_participant: int | None = Field(None, ge=0, le=50)
+    layout: Layout | None = None
+    agents: int | None = bounded("agents", None)
+    steps: int | None = bounded("steps", None)
+    pairs_per_participant: int | None = bounded("pairs_per_participant", None)
+    iterations: int | None = bounded("iterations", None)
+    validation_per_participant: int | None = bounded("validation_per_participant", None)
     seed: int | None = Field(None, ge=0, le=2**31 - 1)
     auto_advance: bool | None = None
     watch_to_vote: bool | None = Field(None, description="Vote buttons enabled only after both runs were watched.")

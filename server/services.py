@@ -20,7 +20,7 @@ from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, selectinload
 
-from server.config import StudyDefaults
+from server.config import StudyDefaults, load
 from server.errors import Conflict, InvalidInput, NotFound
 from server.models import AppSecret, Job, OptimizerState, Participant, Query, Study, Vote, as_utc, utcnow
 from server.security import hash_token, new_token
@@ -55,7 +55,7 @@ def admin_token_hash(session: Session, configured: str | None) -> str | None:
 
 def study_settings(overrides: dict) -> dict:
     """Complete, validated settings of a new study (defaults + overrides)."""
-    d = StudyDefaults().model_dump()
+    d = load(StudyDefaults).model_dump()
     d.update({"seed": 0, "auto_advance": False, "controller": None, "watch_to_vote": True, "optimizer": {}})
     d.update({k: v for k, v in overrides.items() if v is not None})
     return d

@@ -15,3 +15,29 @@ def test_dotenv_sets_server_and_study_defaults_and_the_environment_wins(tmp_path
     assert study.steps == 321
     assert study.agents == 6
     assert study.iterations == 10  # untouched defaults stay the paper's
+
+
+def test_a_bad_study_default_stops_the_start_naming_the_variable(tmp_path, monkeypatch):
+    """Before, the server started and every POST /api/studies answered 500 (``ten``), or every
+    new study got a setting no request may set (``0`` iterations: stuck in draft)."""
+    import pytest
+    from typer.testing import CliRunner
+
+    from prefnav_cli.main import app as cli
+    from server.app import create_app
+    from server.config import SettingsError, load
+
+    monkeypatch.chdir(tmp_path)
+    for value, reason in (("ten", "valid integer"), ("0", "greater than or equal to 1")):
+        monkeypatch.setenv("PREFNAV_STUDY_ITERATIONS", value)
+        with pytest.raises(SettingsError, match=rf"PREFNAV_STUDY_ITERATIONS='{value}': .*{reason}"):
+            load(StudyDefaults)
+        with pytest.raises(SettingsError, match="PREFNAV_STUDY_ITERATIONS"):
+            create_app(Settings(data_dir=tmp_path / "data"))
+        assert not (tmp_path / "data").exists()  # refused before anything was made
+        result = CliRunner().invoke(cli, ["serve"], env={"PREFNAV_DATA_DIR": str(tmp_path / "data")})
+        assert result.exit_code == 2 and f"PREFNAV_STUDY_ITERATIONS='{value}'" in result.output, result.output
+    monkeypatch.setenv("PREFNAV_STUDY_ITERATIONS", "3")
+    monkeypatch.setenv("PREFNAV_JOB_ATTEMPTS", "0")
+    result = CliRunner().invoke(cli, ["study", "status"])
+    assert result.exit_code == 2 and "PREFNAV_JOB_ATTEMPTS='0'" in result.output, result.output
