@@ -81,6 +81,11 @@ def create_study(session: Session, name: str, participants: list[str], **overrid
     if len(set(names)) != len(names):
         raise InvalidInput("participant names must be unique", field="participants")
     settings = study_settings(overrides)
+    per_round = len(names) * int(settings["pairs_per_participant"])
+    if per_round < 2:  # Algorithm 2 compares at least two w per round
+        raise InvalidInput(f"a round needs at least 2 pairs: {len(names)} participant(s) x pairs_per_participant "
+                           f"{settings['pairs_per_participant']} gives {per_round}; add a participant or a pair",
+                           field="pairs_per_participant")
     try:
         optimizer_config(settings, len(names))
     except ValueError as exc:
@@ -208,6 +213,9 @@ def next_for(session: Session, participant: Participant) -> dict:
     mine = session.scalars(select(Query).options(selectinload(Query.vote))
                            .where(Query.study_id == study.id, Query.participant_id == participant.id, *cond)
                            .order_by(Query.index)).all()
+    if not mine:  # the round is open but its pairs are still rendering (the validation's)
+        return {"status": "waiting", "title": "Waiting for the next round",
+                "message": "The next round is being prepared; this page updates by itself when it is ready."}
     pending = [q for q in mine if q.vote is None]
     if not pending:
         return {"status": "waiting", "title": "Waiting for the next round",

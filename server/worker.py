@@ -27,10 +27,19 @@ from sim import params as P
 log = logging.getLogger("prefnav.worker")
 
 
+#: Room for each iteration's queries: up to 100 participants x 20 pairs (``server.schemas``).
+#: With 1000, iteration k's query 1000 + i had iteration k+1's query i's seed.
+ROUND_STRIDE = 2000
+
+
 def env_seed(study: Study, kind: str, iteration: int, index: int) -> int:
-    """Deterministic, distinct env seed per query (validation: a fresh one per judgement)."""
+    """Deterministic, distinct env seed per query (validation: a fresh one per judgement).
+
+    Distinct within a study for every setting the API accepts: optimisation rounds take
+    ``iteration * ROUND_STRIDE + index`` < 102,000 (50 iterations), the validation round
+    500,000 + up to 102,000 + 5,000 judgements, all below the 1,000,003 between two study seeds."""
     base = int(study.settings.get("seed", 0)) * 1_000_003
-    return base + (500_000 if kind == VALIDATION else 0) + iteration * 1000 + index
+    return base + (500_000 if kind == VALIDATION else 0) + iteration * ROUND_STRIDE + index
 
 
 def _serialise(opt) -> bytes:

@@ -62,7 +62,8 @@ def test_invalid_bodies_are_422_naming_the_field(server, admin):
              ({"name": "x", "participants": ["a", "a"]}, "participants"),
              ({"name": "x", "participants": ["a"], "iterations": 0}, "iterations"),
              ({"name": "x", "participants": ["a"], "layout": "moon"}, "layout"),
-             ({"name": "x", "participants": ["a"], "bogus": 1}, "bogus")]
+             ({"name": "x", "participants": ["a"], "bogus": 1}, "bogus"),
+             ({"name": "x", "participants": ["a"], "pairs_per_participant": 1}, "pairs_per_participant")]
     for body, field in cases:
         r = httpx.post(url + "/api/studies", json=body, headers=admin)
         assert r.status_code == 422, body

@@ -141,6 +141,9 @@ def test_next_action_follows_a_whole_study_and_waits_for_the_validation_pairs(db
     with db.session() as s:
         svc.start_validation(s, study_id)
     assert next_action() == "wait_for_render"  # validation pairs not rendered: nothing to vote on
+    with db.read_session() as r:  # not "Thank you! Waiting for the others": nobody has voted yet
+        told = svc.next_for(r, svc.participant_by_token(r, token))
+    assert told["status"] == "waiting" and "being prepared" in told["message"], told
     assert worker.run_one()
     assert next_action() == "wait_for_votes"
     vote_all(token)
@@ -168,3 +171,17 @@ def test_a_study_without_validation_is_done_after_its_last_iteration(db):
         nxt = svc.next_for(r, r.get(Participant, me.id))
     assert (st["state"], st["next_action"]) == ("done", "none") and st["w_best"] is not None
     assert nxt["status"] == "done"
+
+
+def test_env_seeds_are_distinct_for_the_largest_study_the_api_accepts():
+    """100 participants x 20 pairs per round, 50 rounds, 100 x 50 validation judgements, two
+    adjacent study seeds: no two queries share an env seed (with 1000 per round, 1000+ queries
+    of one round took the next round's seeds)."""
+    from server.worker import env_seed
+
+    seeds = []
+    for seed in (0, 1):
+        study = Study(settings={"seed": seed})
+        seeds += [env_seed(study, svc.OPTIMIZE, k, i) for k in range(1, 51) for i in range(2000)]
+        seeds += [env_seed(study, svc.VALIDATION, 51, i) for i in range(5000)]
+    assert len(set(seeds)) == len(seeds) == 2 * (50 * 2000 + 5000)
