@@ -1,7 +1,9 @@
 """Background jobs: render an iteration's pairs, retrain the utility net, render validation.
 
-One worker thread per server process claims pending jobs from the database (the source of
-truth), so a restart resumes whatever was pending or running. Each job writes its results in
+One worker thread claims pending jobs from the database (the source of truth), so a restart
+resumes whatever was pending or running. It is the database's only worker (other server
+processes run with ``PREFNAV_RUN_WORKER=false``): a job it finds marked running while it runs
+nothing lost its attempt, and is queued again. Each job writes its results in
 one final transaction and first checks what an earlier, interrupted attempt already stored,
 so running a job twice is harmless. Failures are recorded on the job and retried up to
 ``job_attempts`` times; after that the job is ``failed`` and the study status shows why.
@@ -87,9 +89,14 @@ class Worker:
     def _claim(self) -> Job | None:
         # Most polls find nothing: look first without the write lock, which votes wait on.
         with self.db.read_session() as r:
-            if r.scalar(select(Job.id).where(Job.status == "pending").limit(1)) is None:
+            if r.scalar(select(Job.id).where(Job.status.in_(("pending", "running"))).limit(1)) is None:
                 return None
         with self.db.session() as s:
+            # This is the database's one worker and it runs nothing now: a job still marked
+            # running lost its attempt (the database refused the write that ended it).
+            orphans = s.execute(update(Job).where(Job.status == "running").values(status="pending")).rowcount
+            if orphans:
+                log.warning("%d job(s) marked running with no attempt under way: queued again", orphans)
             job = s.scalars(select(Job).where(Job.status == "pending").order_by(Job.id)).first()
             if job is None:
                 return None
@@ -108,12 +115,13 @@ class Worker:
         try:
             {"prepare": self._prepare, "train": self._train, "validation": self._validation}[job.kind](job)
             with self.db.session() as s:
-                s.execute(update(Job).where(Job.id == job.id).values(status="done", progress=1.0, error=None))
+                s.execute(update(Job).where(Job.id == job.id, Job.status == "running")
+                          .values(status="done", progress=1.0, error=None))
         except Exception as exc:  # noqa: BLE001 - recorded on the job, shown in the status
             log.exception("job %s failed", job.id)
             final = job.attempts >= self.max_attempts
             with self.db.session() as s:
-                s.execute(update(Job).where(Job.id == job.id).values(
+                s.execute(update(Job).where(Job.id == job.id, Job.status == "running").values(
                     status="failed" if final else "pending",
                     error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"[:4000]))
         return True

@@ -130,3 +130,19 @@ def test_retry_over_http_409s_with_nothing_failed_and_runs_a_failed_job(tmp_path
         assert httpx.post(f"{srv.url}/api/studies/999/retry", headers=admin).status_code == 404
     finally:
         srv.stop()
+
+
+def test_a_job_left_marked_running_is_run_again(migrated_db):
+    """When the database refuses the write that ends an attempt, the job stays marked running;
+    the worker, the database's only one, queues it again at its next poll (before: only a
+    restart did, and a retry was refused: the job was not failed)."""
+    db = migrated_db
+    with db.session() as s:
+        study, _ = svc.create_study(s, "orphan", ["ann"], **TINY_STUDY)
+        study_id = study.id
+        job = svc.latest_job(s, study_id)
+        job.status, job.attempts = "running", 1
+    assert _status(db, study_id)["next_action"] == "wait_for_render"
+    assert Worker(db, Renderer("scripted")).run_one()
+    st = _status(db, study_id)
+    assert (st["job"]["status"], st["job"]["attempts"], st["next_action"]) == ("done", 2, "start_iteration")
