@@ -10,8 +10,15 @@ N_forward weight samples), and mu from many samples against the candidates' metr
 
 With ``--results`` the folder must have been made by this controller on this simulator (its
 ``run.json``), and the rerun uses its budgets; otherwise it is refused before rerunning.
+``--all --results DIR --out FILE.jsonl`` replays every Algorithm 2 cell of DIR, one JSON line
+each (appended; a rerun skips the cells already there), then prints a table: the top-1 at the
+last iteration as Algorithm 2 returns it (mu from N_forward samples) and by mu from
+``--big-forward`` samples, against the folder's best baseline.
 
-About a minute with the paper's budgets.
+About a minute per cell with the paper's budgets. A rerun on another machine need not be the
+stored cell (``matches_stored_cell``): float32 arithmetic can round differently on another
+CPU, and over 10 iterations the posterior, then the queries, drift apart. What a line compares
+comes from its own rerun.
 """
 from __future__ import annotations
 
@@ -79,6 +86,9 @@ def replay(metric: str, env: str, trial: int, controller, config: ExperimentConf
         "mc_sd_of_mu_median": float(np.median(mus.std(axis=0))),
         "spearman_mu_metric": float(spearmanr(opt.collected_mu, m).statistic),
         f"spearman_mu{big_forward}_metric": float(spearmanr(mu_big, m).statistic),
+        # The return with a precise mu: how much of the top-1 is Monte-Carlo noise in mu.
+        "big_forward": int(big_forward), "top1_metric_big_forward": float(m[int(np.argmax(mu_big))]),
+        "same_top1_big_forward": int(np.argmax(mu_big)) == top,
         "five_best_candidates": {"metric": m[best5].tolist(), "comparisons": in_queries[best5].tolist(),
                                  "mu_rank": [int(1 + np.sum(opt.collected_mu > opt.collected_mu[j])) for j in best5]},
     }
@@ -102,17 +112,54 @@ def stored_cell(results: Path, metric: str, env: str, trial: int, identity: dict
     return json.loads(path.read_text()), ExperimentConfig.from_dict(run["config"])
 
 
+def summarize(rows: list[dict], results: Path) -> str:
+    """Markdown: per metric x environment (3 trials), the top-1 at the last iteration as returned
+    and by mu from many samples, against the best of the stored baselines (mean over trials)."""
+    big = rows[0]["big_forward"] if rows else "?"
+    lines = [f"| metric | env | best baseline | top-1 (mu from N_forward samples) | top-1 (mu from {big}) "
+             "| same w | rerun = stored cell |", "|---|---|---|---|---|---|---|"]
+    wins = [0, 0]
+    for metric in METRICS:
+        for env in ENVIRONMENTS:
+            cell = [r for r in rows if r["metric"] == metric and r["env"] == env]
+            if not cell:
+                continue
+            base = [json.loads((results / "cells" / f"baselines__{env}__t{r['trial']}.json").read_text())["baselines"]
+                    for r in cell]
+            best = max(np.mean([b[name][metric] for b in base]) for name in base[0])
+            a = np.array([r["top1_metric"] for r in cell])
+            b = np.array([r["top1_metric_big_forward"] for r in cell])
+            wins[0] += a.mean() >= best
+            wins[1] += b.mean() >= best
+            lines.append(f"| {metric} | {env} | {best:.1f} | {a.mean():.1f} | {b.mean():.1f} "
+                         f"| {sum(r['same_top1_big_forward'] for r in cell)} of {len(cell)} "
+                         f"| {sum(bool(r['matches_stored_cell']) for r in cell)} of {len(cell)} |")
+    lines.append(f"\nTop-1 at least the best baseline: {wins[0]} cells as returned, {wins[1]} with mu from {big} samples.")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("metric", choices=METRICS)
-    ap.add_argument("env", choices=ENVIRONMENTS)
-    ap.add_argument("trial", type=int)
+    ap.add_argument("metric", nargs="?", choices=METRICS)
+    ap.add_argument("env", nargs="?", choices=ENVIRONMENTS)
+    ap.add_argument("trial", nargs="?", type=int)
+    ap.add_argument("--all", action="store_true", help="every Algorithm 2 cell of --results (then --out FILE.jsonl)")
     ap.add_argument("--controller", choices=("policy", "scripted"), default="policy")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--results", type=Path, help="oracle-experiment folder whose stored cell the rerun must match")
+    ap.add_argument("--big-forward", type=int, default=2000, help="weight samples of the precise mu")
     args = ap.parse_args(argv)
-    if args.trial < 0:
+    if args.all:
+        if args.results is None or args.out is None:
+            ap.error("--all needs --results DIR and --out FILE.jsonl")
+        if args.metric is not None:
+            ap.error("--all replays every cell: give no METRIC ENV TRIAL")
+    elif args.metric is None or args.env is None or args.trial is None:
+        ap.error("give METRIC ENV TRIAL, or --all")
+    elif args.trial < 0:
         ap.error("trial must be >= 0")
+    if args.big_forward < 2:
+        ap.error("--big-forward must be >= 2")
     import torch
 
     torch.set_num_threads(1)
@@ -127,10 +174,27 @@ def main(argv=None) -> None:
 
         controller = ScriptedController()
         identity = controller_identity(controller)
+    if args.all:
+        keys = sorted(tuple(p.name.split("__")[:3]) for p in (args.results / "cells").glob("*__alg2.json"))
+        done = [json.loads(x) for x in args.out.read_text().splitlines()] if args.out.is_file() else []
+        seen = {(r["metric"], r["env"], f"t{r['trial']}") for r in done}
+        for metric, env, t in keys:
+            if (metric, env, t) in seen:
+                continue
+            stored, config = stored_cell(args.results, metric, env, int(t[1:]), identity, ap.error)
+            doc = replay(metric, env, int(t[1:]), controller, config=config, stored=stored, big_forward=args.big_forward)
+            with args.out.open("a") as f:
+                f.write(json.dumps(doc) + "\n")
+            done.append(doc)
+            print(f"{metric}/{env}/{t}: top-1 {doc['top1_metric']:.1f}, with mu from {args.big_forward} samples "
+                  f"{doc['top1_metric_big_forward']:.1f}", flush=True)
+        print(summarize(done, args.results))
+        return
     stored, config = None, ExperimentConfig()
     if args.results is not None:
         stored, config = stored_cell(args.results, args.metric, args.env, args.trial, identity, ap.error)
-    doc = replay(args.metric, args.env, args.trial, controller, config=config, stored=stored)
+    doc = replay(args.metric, args.env, args.trial, controller, config=config, stored=stored,
+                 big_forward=args.big_forward)
     if doc["matches_stored_cell"] is False:
         print("replay: the rerun differs from the stored cell", file=sys.stderr)
     text = json.dumps(doc, indent=1)

@@ -70,3 +70,34 @@ def test_a_folder_of_another_controller_or_without_run_json_is_refused(tmp_path,
 def test_a_matching_folder_without_the_cell_is_refused(tmp_path, capsys):
     folder = _folder(tmp_path, controller_identity(ScriptedController()))
     assert "no Algorithm 2 cell" in _refusal(capsys, "--results", str(folder))
+
+
+@pytest.mark.filterwarnings("ignore:An input array is constant")  # tiny social cells: every metric is 0
+def test_all_replays_every_cell_once_and_summarizes(structured_world, monkeypatch, tmp_path, capsys):
+    import preference.oracle as oracle
+    from preference.experiment import run_experiment
+
+    monkeypatch.setattr(oracle.World, "named", classmethod(lambda cls, name: structured_world))
+    cfg = ExperimentConfig(iterations=2, n_query=3, n_update=20, n_sample=20, n_forward=4, n_agents=2,
+                           steps=15, eval_seeds=1, top_k=3)
+    ctrl = ScriptedController()
+    out = tmp_path / "run"
+    run_experiment(out, metrics=["waypointDist", "social"], envs=["structured"], trials=1, methods=["alg2"],
+                   controller=ctrl, controller_id=controller_identity(ctrl), config=cfg,
+                   worlds={"structured": structured_world})
+    lines = tmp_path / "replay.jsonl"
+    args = ["--all", "--controller", "scripted", "--results", str(out), "--out", str(lines), "--big-forward", "50"]
+    main(args)
+    rows = [json.loads(x) for x in lines.read_text().splitlines()]
+    assert sorted(r["metric"] for r in rows) == ["social", "waypointDist"]
+    assert all(r["matches_stored_cell"] and r["big_forward"] == 50 for r in rows)
+    for r in rows:  # the precise return is one of the candidates the stored cell scored
+        stored = json.loads((out / "cells" / f"{r['metric']}__structured__t0__alg2.json").read_text())
+        assert r["top1_metric_big_forward"] in stored["final_candidates"]["metric"]
+        assert r["top1_metric"] == stored["iterations"][-1]["top1"]
+    table = capsys.readouterr().out
+    assert "| waypointDist | structured |" in table and "Top-1 at least the best baseline:" in table
+    main(args)  # nothing left to replay: no line is added
+    assert len(lines.read_text().splitlines()) == 2
+    with pytest.raises(SystemExit):
+        main(["--all", "--controller", "scripted", "--results", str(out)])  # no --out
