@@ -46,7 +46,8 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
         # Printed once: only its hash is stored.
         print(f"prefnav: generated admin token (shown once, keep it): {fresh}", flush=True)
     renderer = Renderer(settings.controller, settings.policy)
-    worker = Worker(db, renderer, attempts=settings.job_attempts, poll_s=settings.worker_poll_s)
+    worker = Worker(db, renderer, attempts=settings.job_attempts, poll_s=settings.worker_poll_s,
+                    retry_delay_s=settings.job_retry_delay_s)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):

@@ -73,6 +73,9 @@ class Settings(BaseSettings):
     controller: str = Field("policy", description="'policy' (the checkpoint) or 'scripted'.")
     cors_origins: list[str] = Field(default_factory=list, description="Allowed CORS origins; none by default.")
     job_attempts: int = Field(3, ge=1, description="How often a failed job is retried before the study shows it failed.")
+    job_retry_delay_s: float = Field(
+        5.0, ge=0, description="Wait before a failed job's next attempt, doubled after each failure (5, 10, 20 s ...): "
+                               "a database restart or a full disk for a moment does not use up every attempt.")
     worker_poll_s: float = Field(1.0, gt=0)
     gc_freeze: bool = Field(
         True, description="Exempt the objects made at start-up (torch, the policy, viser: ~300,000) from "

@@ -21,7 +21,7 @@ import torch
 from sqlalchemy import select, update
 
 from server.db import Database
-from server.models import Job, OptimizerState, Participant, Query, Study, Trajectory, utcnow
+from server.models import Job, OptimizerState, Participant, Query, Study, Trajectory, as_utc, utcnow
 from server.render import Renderer
 from server.services import OPTIMIZE, VALIDATION, load_optimizer, optimizer_config, preferences_of
 from sim import params as P
@@ -51,8 +51,11 @@ def _serialise(opt) -> bytes:
 
 
 class Worker:
-    def __init__(self, db: Database, renderer: Renderer, attempts: int = 3, poll_s: float = 1.0):
+    def __init__(self, db: Database, renderer: Renderer, attempts: int = 3, poll_s: float = 1.0,
+                 retry_delay_s: float = 0.0):
         self.db, self.renderer, self.max_attempts, self.poll_s = db, renderer, attempts, poll_s
+        self.retry_delay_s = retry_delay_s
+        self.clock = utcnow  # what "now" is to the retry delay (tests move it)
         self.wake = threading.Event()
         self.stop = threading.Event()
         self.thread: threading.Thread | None = None
@@ -86,10 +89,18 @@ class Worker:
                 self.wake.wait(self.poll_s)
                 self.wake.clear()
 
+    def _due(self, job: Job) -> bool:
+        """Whether a pending job may run now: at once, unless its last attempt failed; then
+        ``retry_delay_s`` after that failure, doubled for each earlier one."""
+        if job.status == "running" or job.attempts == 0 or job.error is None or self.retry_delay_s <= 0:
+            return True
+        wait = self.retry_delay_s * 2 ** (job.attempts - 1)
+        return (self.clock() - as_utc(job.updated_at)).total_seconds() >= wait
+
     def _claim(self) -> Job | None:
         # Most polls find nothing: look first without the write lock, which votes wait on.
         with self.db.read_session() as r:
-            if r.scalar(select(Job.id).where(Job.status.in_(("pending", "running"))).limit(1)) is None:
+            if not any(self._due(j) for j in r.scalars(select(Job).where(Job.status.in_(("pending", "running"))))):
                 return None
         with self.db.session() as s:
             # This is the database's one worker and it runs nothing now: a job still marked
@@ -97,7 +108,8 @@ class Worker:
             orphans = s.execute(update(Job).where(Job.status == "running").values(status="pending")).rowcount
             if orphans:
                 log.warning("%d job(s) marked running with no attempt under way: queued again", orphans)
-            job = s.scalars(select(Job).where(Job.status == "pending").order_by(Job.id)).first()
+            job = next((j for j in s.scalars(select(Job).where(Job.status == "pending").order_by(Job.id))
+                        if self._due(j)), None)
             if job is None:
                 return None
             res = s.execute(update(Job).where(Job.id == job.id, Job.status == "pending")

@@ -146,3 +146,38 @@ def test_a_job_left_marked_running_is_run_again(migrated_db):
     assert Worker(db, Renderer("scripted")).run_one()
     st = _status(db, study_id)
     assert (st["job"]["status"], st["job"]["attempts"], st["next_action"]) == ("done", 2, "start_iteration")
+
+
+def test_a_failed_attempt_waits_before_the_next_one(migrated_db, tmp_path):
+    """A database restart or a full disk for a moment used to use up every attempt within a
+    second: the next attempt now waits retry_delay_s, doubled after each failure."""
+    from datetime import timedelta
+
+    from server.models import Job, as_utc
+
+    db = migrated_db
+    worker = Worker(db, Renderer("policy", tmp_path / "missing.pt"), attempts=3, retry_delay_s=60.0)
+    with db.session() as s:
+        study, _ = svc.create_study(s, "backoff", ["ann"], **TINY_STUDY)
+        study_id = study.id
+
+    def after_failure(seconds: float) -> None:
+        """Sets the worker's clock to ``seconds`` after the last failure was recorded."""
+        with db.read_session() as r:
+            failed_at = as_utc(r.scalars(select(Job).where(Job.study_id == study_id)).one().updated_at)
+        worker.clock = lambda: failed_at + timedelta(seconds=seconds)
+
+    assert worker.run_one()  # attempt 1 fails
+    after_failure(59)
+    assert not worker.run_one()  # not yet due
+    after_failure(60)
+    assert worker.run_one()  # attempt 2 fails: now twice the wait
+    after_failure(119)
+    assert not worker.run_one()
+    after_failure(120)
+    assert worker.run_one()
+    st = _status(db, study_id)
+    assert (st["job"]["status"], st["job"]["attempts"]) == ("failed", 3)
+    with db.session() as s:  # the experimenter's retry runs at once
+        svc.retry_job(s, study_id)
+    assert worker.run_one() and _status(db, study_id)["job"]["attempts"] == 1
