@@ -9,9 +9,10 @@ app = typer.Typer()
 
 
 def _settings(**overrides):
-    from server.config import Settings, SettingsError, load
+    from server.config import Settings, SettingsError, StudyDefaults, load
 
     try:
+        load(StudyDefaults)  # what every new study starts from
         return load(Settings, **{k: v for k, v in overrides.items() if v is not None})
     except SettingsError as exc:
         typer.echo(f"prefnav: {exc}", err=True)
@@ -98,7 +99,8 @@ def study_create(
             study, tokens = create_study(s, body.name, body.participants,
                                          **body.model_dump(exclude={"name", "participants"}, exclude_none=True))
     except ServiceError as exc:
-        raise typer.BadParameter(exc.message) from None
+        option = {"pairs_per_participant": "--pairs", "participants": "--participants"}.get(exc.extra.get("field"))
+        raise typer.BadParameter(exc.message, param_hint=option) from None
     typer.echo(f"study {study.id} '{study.name}' created (iteration 1 renders when the server runs)")
     for n, t in tokens:
         typer.echo(f"  {n}: {settings.base_url}/p/{t}")

@@ -1,12 +1,14 @@
 """The one settings object of the server (pydantic-settings, ``PREFNAV_`` environment variables)."""
 from __future__ import annotations
 
+import re
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal, TypeVar
 
 from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import SettingsError as PydanticSettingsError
 
 #: The range of each numeric study setting: of the defaults below and of a study's own values
 #: (``server.schemas.StudyCreate``).
@@ -44,13 +46,17 @@ S = TypeVar("S", bound=BaseSettings)
 
 def load(cls: type[S], **overrides) -> S:
     """``cls(**overrides)``, with an invalid variable reported by its name and value."""
+    prefix = cls.model_config.get("env_prefix", "")
     try:
         return cls(**overrides)
     except ValidationError as exc:
-        prefix = cls.model_config.get("env_prefix", "")
         wrong = "; ".join(f"{prefix}{'_'.join(map(str, e['loc'])).upper()}={e.get('input')!r}: {e['msg']}"
                           for e in exc.errors())
-        raise SettingsError(f"invalid setting: {wrong} (from the environment or .env)") from None
+    except PydanticSettingsError as exc:  # a list or dict variable that is not JSON
+        field = re.search(r'field "([^"]+)"', str(exc))
+        name = f"{prefix}{field.group(1).upper()}" if field else f"a {prefix}* variable"
+        wrong = f'{name}: not JSON (a list is written like ["https://a.example"])'
+    raise SettingsError(f"invalid setting: {wrong} (from the environment, .env or the command line)")
 
 
 class Settings(BaseSettings):

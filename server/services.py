@@ -121,14 +121,15 @@ def start_iteration(session: Session, study_id: int) -> Study:
     """Open the next iteration for votes (its queries must be rendered)."""
     study = get_study(session, study_id, lock=True)
     total = study.settings["iterations"]
+    if failed := _failed_note(session, study):
+        raise _conflict(study, failed)
     if study.state not in ("draft", "ready"):
         raise _conflict(study, f"cannot start an iteration while the study is {study.state}")
     if study.iteration >= total:
         raise _conflict(study, f"all {total} iterations are done; start the validation")
     nxt = study.iteration + 1
     if study.prepared < nxt:
-        raise _conflict(study, _failed_note(session, study)
-                        or f"iteration {nxt} is still being rendered; try again when the job is done")
+        raise _conflict(study, f"iteration {nxt} is still being rendered; try again when the job is done")
     study.iteration = nxt
     study.state = "collecting"
     session.flush()
@@ -140,7 +141,8 @@ def _failed_note(session: Session, study: Study) -> str | None:
     job = latest_job(session, study.id)
     if job is None or job.status != "failed":
         return None
-    return (f"the {job.kind} job of iteration {job.iteration} failed after {job.attempts} attempts; "
+    return (f"the {job.kind} job of iteration {job.iteration} failed after {job.attempts} "
+            f"attempt{'' if job.attempts == 1 else 's'}; "
             f"fix its cause, then retry it (POST /api/studies/{study.id}/retry)")
 
 
@@ -160,10 +162,15 @@ def retry_job(session: Session, study_id: int) -> Study:
 def start_validation(session: Session, study_id: int) -> Study:
     study = get_study(session, study_id, lock=True)
     total = study.settings["iterations"]
+    if failed := _failed_note(session, study):
+        raise _conflict(study, failed)
     if study.state != "ready" or study.iteration < total or study.w_best is None:
         raise _conflict(study, f"validation starts after all {total} iterations are trained")
     if int(study.settings["validation_per_participant"]) < 1:
-        raise _conflict(study, "this study has no validation judgements (validation_per_participant = 0)")
+        # Only a study trained before such studies ended by themselves gets here: end it now.
+        study.state = "done"
+        session.flush()
+        return study
     study.state = "validating"
     session.add(Job(study_id=study.id, kind="validation", iteration=total + 1))
     session.flush()
@@ -388,7 +395,8 @@ def summary(session: Session, study: Study) -> dict:
         W = opt.collected_params
         mu, sd = opt.mean_std(W)
         queried, judged = {}, {}  # rendered into a query (voted or not); in a voted one
-        for q in session.scalars(select(Query).where(Query.study_id == study.id, Query.kind == OPTIMIZE)).all():
+        for q in session.scalars(select(Query).options(selectinload(Query.vote))
+                                 .where(Query.study_id == study.id, Query.kind == OPTIMIZE)).all():
             for w in (q.w1, q.w2):
                 key = tuple(np.round(w, 9))
                 queried[key] = queried.get(key, 0) + 1

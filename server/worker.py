@@ -1,9 +1,10 @@
 """Background jobs: render an iteration's pairs, retrain the utility net, render validation.
 
 One worker thread claims pending jobs from the database (the source of truth), so a restart
-resumes whatever was pending or running. It is the database's only worker (other server
-processes run with ``PREFNAV_RUN_WORKER=false``): a job it finds marked running while it runs
-nothing lost its attempt, and is queued again. Each job writes its results in
+resumes whatever was pending or running. One worker per database (other server processes
+run with ``PREFNAV_RUN_WORKER=false``): at its start it queues again every job marked running,
+whose attempt the last process took with it. An attempt whose end the database refused to
+record is queued again at the next poll. Each job writes its results in
 one final transaction and first checks what an earlier, interrupted attempt already stored,
 so running a job twice is harmless. Failures are recorded on the job and retried up to
 ``job_attempts`` times; after that the job is ``failed`` and the study status shows why.
@@ -29,6 +30,8 @@ from sim import params as P
 log = logging.getLogger("prefnav.worker")
 
 
+#: The longest wait before a failed job's next attempt, whatever ``retry_delay_s`` and the count.
+MAX_RETRY_WAIT_S = 300.0
 #: Room for each iteration's queries: up to 100 participants x 20 pairs (``server.schemas``).
 #: With 1000, iteration k's query 1000 + i had iteration k+1's query i's seed.
 ROUND_STRIDE = 2000
@@ -56,6 +59,9 @@ class Worker:
         self.db, self.renderer, self.max_attempts, self.poll_s = db, renderer, attempts, poll_s
         self.retry_delay_s = retry_delay_s
         self.clock = utcnow  # what "now" is to the retry delay (tests move it)
+        #: Jobs whose attempt ended here but could not be recorded (the database refused the
+        #: write): still marked running, they are queued again at the next poll.
+        self._unclosed: set[int] = set()
         self.wake = threading.Event()
         self.stop = threading.Event()
         self.thread: threading.Thread | None = None
@@ -91,23 +97,25 @@ class Worker:
 
     def _due(self, job: Job) -> bool:
         """Whether a pending job may run now: at once, unless its last attempt failed; then
-        ``retry_delay_s`` after that failure, doubled for each earlier one."""
-        if job.status == "running" or job.attempts == 0 or job.error is None or self.retry_delay_s <= 0:
+        ``retry_delay_s`` after that failure, doubled for each earlier one, at most
+        :data:`MAX_RETRY_WAIT_S`."""
+        if job.attempts == 0 or job.error is None or self.retry_delay_s <= 0:
             return True
-        wait = self.retry_delay_s * 2 ** (job.attempts - 1)
+        wait = min(self.retry_delay_s * 2 ** (job.attempts - 1), MAX_RETRY_WAIT_S)
         return (self.clock() - as_utc(job.updated_at)).total_seconds() >= wait
 
     def _claim(self) -> Job | None:
+        if self._unclosed:
+            with self.db.session() as s:
+                s.execute(update(Job).where(Job.id.in_(self._unclosed), Job.status == "running")
+                          .values(status="pending"))
+            log.warning("job(s) %s: their last attempt could not be recorded; queued again", sorted(self._unclosed))
+            self._unclosed.clear()
         # Most polls find nothing: look first without the write lock, which votes wait on.
         with self.db.read_session() as r:
-            if not any(self._due(j) for j in r.scalars(select(Job).where(Job.status.in_(("pending", "running"))))):
+            if not any(self._due(j) for j in r.scalars(select(Job).where(Job.status == "pending"))):
                 return None
         with self.db.session() as s:
-            # This is the database's one worker and it runs nothing now: a job still marked
-            # running lost its attempt (the database refused the write that ended it).
-            orphans = s.execute(update(Job).where(Job.status == "running").values(status="pending")).rowcount
-            if orphans:
-                log.warning("%d job(s) marked running with no attempt under way: queued again", orphans)
             job = next((j for j in s.scalars(select(Job).where(Job.status == "pending").order_by(Job.id))
                         if self._due(j)), None)
             if job is None:
@@ -132,10 +140,14 @@ class Worker:
         except Exception as exc:  # noqa: BLE001 - recorded on the job, shown in the status
             log.exception("job %s failed", job.id)
             final = job.attempts >= self.max_attempts
-            with self.db.session() as s:
-                s.execute(update(Job).where(Job.id == job.id, Job.status == "running").values(
-                    status="failed" if final else "pending",
-                    error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"[:4000]))
+            try:
+                with self.db.session() as s:
+                    s.execute(update(Job).where(Job.id == job.id, Job.status == "running").values(
+                        status="failed" if final else "pending",
+                        error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"[:4000]))
+            except Exception:
+                self._unclosed.add(job.id)
+                raise
         return True
 
     def _progress(self, job_id: int, frac: float) -> None:

@@ -120,7 +120,8 @@
   async function renderStudy(st) {
     $("s-name").textContent = `#${st.id} ${st.name}`;
     const b = $("s-state"); const nb = badge(st); b.className = nb.className; b.textContent = nb.textContent;
-    $("s-round").textContent = st.state === "validating" || st.state === "done" ? `${st.iterations} iterations + validation`
+    const validates = st.settings.validation_per_participant > 0;
+    $("s-round").textContent = st.state === "validating" || st.state === "done" ? `${st.iterations} iterations` + (validates ? " + validation" : "")
       : `iteration ${st.iteration} of ${st.iterations}` + (st.prepared > st.iteration ? ` · iteration ${st.prepared} rendered` : "");
     $("s-created").textContent = "created " + new Date(st.created_at).toLocaleString();
     $("s-job").textContent = jobText(st.job, st);
@@ -136,13 +137,17 @@
     // A job that failed for good stops the study until it is run again (after its cause is fixed).
     const stuck = st.next_action === "retry_job";
     br.hidden = !stuck; br.disabled = !stuck;
+    const late = st.state === "validating" || st.state === "done";
     bi.disabled = st.next_action !== "start_iteration";
-    bi.textContent = st.next_action === "wait_for_render" ? `Iteration ${st.iteration + 1} is rendering…`
+    bi.textContent = late || st.iteration >= st.iterations && st.state === "ready" ? "All iterations done"
+      : st.state === "training" ? `Training on iteration ${st.iteration}` + (stuck ? " failed" : "…")
       : st.state === "collecting" ? `Collecting iteration ${st.iteration}…`
-      : st.state === "training" ? `Training on iteration ${st.iteration}…`
-      : st.iteration >= st.iterations ? "All iterations done" : `Start iteration ${st.iteration + 1}`;
+      : stuck ? `Iteration ${st.iteration + 1} not rendered`
+      : st.next_action === "wait_for_render" ? `Iteration ${st.iteration + 1} is rendering…`
+      : `Start iteration ${st.iteration + 1}`;
     bv.disabled = st.next_action !== "start_validation";
-    bv.textContent = st.state === "validating" ? (st.next_action === "wait_for_render" ? "Validation is rendering…" : "Validation running")
+    bv.textContent = !validates ? "No validation"
+      : st.state === "validating" ? (stuck ? "Validation not rendered" : st.next_action === "wait_for_render" ? "Validation is rendering…" : "Validation running")
       : st.state === "done" ? "Validation done" : "Start validation";
 
     renderParticipants(st);

@@ -3,7 +3,9 @@
 A study seed of 2148 or more gives env seeds beyond 32 bits (``server.worker.env_seed``), which
 PostgreSQL's INTEGER refused, so such a study could never render. SQLite's INTEGER holds 64
 bits already: rebuilding its tables (Alembic's batch mode) would copy every trajectory for
-nothing, so SQLite is left as it is (the models use INTEGER there too).
+nothing, so SQLite is left as it is (the models use INTEGER there too). On PostgreSQL the type
+change rewrites both tables under an exclusive lock, once, at the first start of this version:
+with many trajectories that start takes a while (votes wait, none is lost).
 
 Revision ID: 0002
 Revises: 0001

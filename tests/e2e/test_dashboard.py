@@ -117,14 +117,15 @@ def test_a_failed_job_is_retried_from_the_dashboard(browser, tmp_path, artifacts
         expect(page.locator("#s-job")).to_contain_text(f"after 1 attempt: PolicyLoadError: no policy checkpoint at {checkpoint}.")
         expect(page.locator("#s-job-trace")).to_be_visible()  # the frames, folded away
         expect(page.locator("#btn-iteration")).to_be_disabled()
+        expect(page.locator("#btn-iteration")).to_have_text("Iteration 1 not rendered")
         page.screenshot(path=str(artifacts / "dashboard-5-job-failed.png"), full_page=True)
 
         shutil.copyfile(DEFAULT_CHECKPOINT, checkpoint)
         retry.click()
+        expect(retry).to_be_hidden(timeout=60_000)
         start = page.locator("#btn-iteration")
         expect(start).to_have_text("Start iteration 1", timeout=60_000)
-        expect(start).to_be_enabled()
-        expect(retry).to_be_hidden()
+        expect(start).to_be_enabled(timeout=60_000)
         expect(page.locator("#s-job")).to_contain_text("Done")
         expect(page.locator("#s-job-trace")).to_be_hidden()
         ctx.close()

@@ -37,7 +37,15 @@ def test_a_bad_study_default_stops_the_start_naming_the_variable(tmp_path, monke
         assert not (tmp_path / "data").exists()  # refused before anything was made
         result = CliRunner().invoke(cli, ["serve"], env={"PREFNAV_DATA_DIR": str(tmp_path / "data")})
         assert result.exit_code == 2 and f"PREFNAV_STUDY_ITERATIONS='{value}'" in result.output, result.output
+        result = CliRunner().invoke(cli, ["study", "create", "--name", "x", "--participants", "a,b"],
+                                    env={"PREFNAV_DATA_DIR": str(tmp_path / "data")})
+        assert result.exit_code == 2 and f"PREFNAV_STUDY_ITERATIONS='{value}'" in result.output, result.output
     monkeypatch.setenv("PREFNAV_STUDY_ITERATIONS", "3")
     monkeypatch.setenv("PREFNAV_JOB_ATTEMPTS", "0")
     result = CliRunner().invoke(cli, ["study", "status"])
     assert result.exit_code == 2 and "PREFNAV_JOB_ATTEMPTS='0'" in result.output, result.output
+    monkeypatch.delenv("PREFNAV_JOB_ATTEMPTS")
+    monkeypatch.setenv("PREFNAV_CORS_ORIGINS", "https://a.example")  # a list must be JSON
+    result = CliRunner().invoke(cli, ["serve"])
+    assert result.exit_code == 2 and "PREFNAV_CORS_ORIGINS: not JSON" in result.output, result.output
+    assert not (tmp_path / "data").exists()

@@ -132,18 +132,45 @@ def test_retry_over_http_409s_with_nothing_failed_and_runs_a_failed_job(tmp_path
         srv.stop()
 
 
-def test_a_job_left_marked_running_is_run_again(migrated_db):
-    """When the database refuses the write that ends an attempt, the job stays marked running;
-    the worker, the database's only one, queues it again at its next poll (before: only a
-    restart did, and a retry was refused: the job was not failed)."""
+def test_an_attempt_whose_end_was_not_recorded_runs_again_and_no_other_worker_takes_it(migrated_db):
+    """The job fails and the database refuses the write that records it: the job stays marked
+    running. This worker queues it again at its next poll (before: only a restart did, and a
+    retry was refused, the job not being failed); a second worker on the database leaves it."""
     db = migrated_db
     with db.session() as s:
-        study, _ = svc.create_study(s, "orphan", ["ann"], **TINY_STUDY)
+        study, _ = svc.create_study(s, "unclosed", ["ann"], **TINY_STUDY)
         study_id = study.id
-        job = svc.latest_job(s, study_id)
-        job.status, job.attempts = "running", 1
-    assert _status(db, study_id)["next_action"] == "wait_for_render"
-    assert Worker(db, Renderer("scripted")).run_one()
+
+    class RefusingOnce:
+        """The database, refusing one write session when armed."""
+        armed = False
+
+        def session(self):
+            if RefusingOnce.armed:
+                RefusingOnce.armed = False
+                raise RuntimeError("database is locked")
+            return db.session()
+
+        def read_session(self):
+            return db.read_session()
+
+    worker = Worker(db, Renderer("scripted"))
+    worker.db = RefusingOnce()
+    real_prepare = worker._prepare
+
+    def failing_prepare(job):
+        RefusingOnce.armed = True
+        raise OSError("disk full")
+
+    worker._prepare = failing_prepare
+    with pytest.raises(RuntimeError, match="database is locked"):
+        worker.run_one()
+    assert _status(db, study_id)["job"]["status"] == "running"
+    other = Worker(db, Renderer("scripted"))
+    assert not other.run_one()  # for all it knows, the job is running in its worker
+    assert _status(db, study_id)["job"]["status"] == "running"
+    worker._prepare = real_prepare
+    assert worker.run_one()
     st = _status(db, study_id)
     assert (st["job"]["status"], st["job"]["attempts"], st["next_action"]) == ("done", 2, "start_iteration")
 

@@ -35,6 +35,8 @@ def test_bad_options_are_refused_by_name_and_create_nothing(cli):
     assert code == 2 and "--controller" in out, out
     code, out = cli("create", "--name", "x", "--participants", "ann,ann")
     assert code == 2 and "--participants" in out, out
+    code, out = cli("create", "--name", "x", "--participants", "ann", "--pairs", "1")
+    assert code == 2 and "--pairs" in out and "a round needs at least 2 pairs" in out, out
     assert cli("status") == (0, "no studies yet: prefnav study create, or the dashboard")
     code, out = cli("status", "7")
     assert code == 2 and "STUDY_ID" in out and "no study with id 7" in out, out

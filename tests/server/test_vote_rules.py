@@ -172,6 +172,13 @@ def test_a_study_without_validation_is_done_after_its_last_iteration(db):
     assert (st["state"], st["next_action"]) == ("done", "none") and st["w_best"] is not None
     assert nxt["status"] == "done"
 
+    # A study trained before this rule sits at ready, offered a validation: starting it ends it.
+    with db.session() as s:
+        s.get(Study, study_id).state = "ready"
+    with db.session() as s:
+        assert svc.start_validation(s, study_id).state == "done"
+    assert state(db, study_id) == "done"
+
 
 def test_env_seeds_are_distinct_for_the_largest_study_the_api_accepts():
     """100 participants x 20 pairs per round, 50 rounds, 100 x 50 validation judgements, two
