@@ -236,7 +236,7 @@ def run_trial(method: str, metric: str, renderer: PairRenderer, evaluator: Metri
     cell = {"format": CELL_FORMAT, "version": VERSION, "metric": metric, "env": env or renderer.layout,
             "trial": int(trial), "method": method, "query_seeds":
                 [config.query_seeds(trial, it) for it in range(config.iterations)],
-            "eval_seeds": list(evaluator.seeds), "iterations": rows}
+            "eval_seeds": list(evaluator.seeds), "iterations": rows, "machine": machine_identity()}
     if method == "alg2":
         cell["model"] = pref.to_dict()
     if hasattr(strategy, "candidates"):
@@ -256,6 +256,26 @@ def plan(metrics, envs, trials: int, methods) -> list[tuple[str, int, str, str]]
     """All cells ``(env, trial, metric, method)`` in run order (an environment at a time)."""
     return [(env, t, metric, method) for env in envs for t in range(int(trials))
             for metric in metrics for method in methods]
+
+
+def machine_identity() -> dict:
+    """What can make a rerun round differently: the CPU (its vector extensions choose torch's and
+    numpy's kernels), the thread count and the library versions. A folder's cells are exact
+    reruns of each other only on one machine; each cell records the one it was made on."""
+    import platform
+
+    import torch
+
+    fields: dict[str, str] = {}
+    try:  # Linux: the CPU's model name and flags (the first core's; all cores are alike)
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            fields.setdefault(key.strip(), value.strip())
+    except OSError:
+        pass
+    return {"cpu": fields.get("model name") or platform.processor() or "unknown", "arch": platform.machine(),
+            "avx512": "avx512f" in fields.get("flags", "").split(), "torch": torch.__version__,
+            "numpy": np.__version__, "threads": torch.get_num_threads()}
 
 
 def controller_identity(controller, checkpoint: Path | None = None, sha256: str | None = None) -> dict:
@@ -414,7 +434,8 @@ def run_experiment(out_dir, *, metrics=METRICS, envs=ENVIRONMENTS, trials: int =
                 base = run_baselines(evaluator)
                 write_json(base_file, {"format": CELL_FORMAT, "version": VERSION, "env": env,
                                         "trial": trial, "eval_seeds": evaluator.seeds,
-                                        "baselines": base, "eval_s": time.perf_counter() - t0})
+                                        "baselines": base, "eval_s": time.perf_counter() - t0,
+                                        "machine": machine_identity()})
                 written.append(base_file.name)
             for _, _, metric, method in mine:
                 name = cell_name(metric, env, trial, method)

@@ -78,6 +78,9 @@ def replay(metric: str, env: str, trial: int, controller, config: ExperimentConf
     return {
         "metric": metric, "env": env, "trial": trial,
         "matches_stored_cell": None if stored is None else matches(cell, stored),
+        # A rerun on another machine may round differently (None: the stored cell predates the key).
+        "same_machine_as_stored": None if stored is None or "machine" not in stored
+        else stored["machine"] == cell["machine"],
         "top1_metric": float(m[top]),
         "top1_rank": top_rank, "best_candidate_metric": float(m.max()),
         "comparisons_per_candidate_histogram": np.bincount(in_queries).tolist(),

@@ -54,6 +54,12 @@ def test_tiny_run_writes_every_cell_with_its_curves(tiny_run):
     base = json.loads((out / "cells" / "baselines__structured__t0.json").read_text())
     assert set(base["baselines"]) == set(navparams.BASELINES)
     assert set(base["baselines"]["mid_mid"]) == {"waypointDist", "social", "mixed"}
+    # Each file names the machine it was made on: reruns are exact on that machine only.
+    import torch
+
+    for doc in (cell, base):
+        assert doc["machine"]["torch"] == torch.__version__ and doc["machine"]["cpu"]
+        assert isinstance(doc["machine"]["avx512"], bool)
 
 
 def test_alg2_cells_keep_what_it_could_have_returned(tiny_run):

@@ -24,6 +24,7 @@ def test_replay_reports_consistent_counts(structured_world, monkeypatch):
     doc = replay("waypointDist", "structured", 0, ScriptedController(), cfg, posterior_draws=3, big_forward=20,
                  stored=stored)
     assert doc["matches_stored_cell"] is True  # the rerun is the cell
+    assert doc["same_machine_as_stored"] is True
     other = dict(stored, iterations=[dict(r, top1=r["top1"] + 1) for r in stored["iterations"]])
     assert not matches(stored, other)
     n = cfg.iterations * cfg.n_query
