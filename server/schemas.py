@@ -91,6 +91,7 @@ class JobStatus(BaseModel):
     attempts: int
     error: str | None
     progress: float
+    not_before: UTCTime | None = None  #: a failed attempt's retry delay ends then
 
 
 class StudyStatus(BaseModel):

@@ -154,7 +154,7 @@ def retry_job(session: Session, study_id: int) -> Study:
     if job is None or job.status != "failed":
         what = "has no job yet" if job is None else f"has no failed job (its latest, {job.kind}, is {job.status})"
         raise _conflict(study, f"nothing to retry: study {study_id} {what}")
-    job.status, job.attempts, job.progress = "pending", 0, 0.0
+    job.status, job.attempts, job.progress, job.not_before = "pending", 0, 0.0, None
     session.flush()
     return study
 
@@ -350,7 +350,8 @@ def status(session: Session, study: Study) -> dict:
         "id": study.id, "name": study.name, "state": study.state, "iteration": study.iteration,
         "iterations": total, "prepared": study.prepared, "next_action": nxt, "progress": progress,
         "job": None if job is None else {"kind": job.kind, "iteration": job.iteration, "status": job.status,
-                                         "attempts": job.attempts, "error": job.error, "progress": job.progress},
+                                         "attempts": job.attempts, "error": job.error, "progress": job.progress,
+                                         "not_before": job.not_before},
         "settings": study.settings, "w_best": study.w_best, "created_at": study.created_at,
     }
 

@@ -16,6 +16,7 @@ import logging
 import threading
 import time
 import traceback
+from datetime import timedelta
 
 import numpy as np
 import torch
@@ -69,11 +70,14 @@ class Worker:
     # ------------------------------------------------------------ loop
 
     def start(self) -> None:
-        with self.db.session() as s:
-            # A job that was running when the process died runs again.
-            s.execute(update(Job).where(Job.status == "running").values(status="pending"))
+        self.start_reset()
         self.thread = threading.Thread(target=self._loop, name="prefnav-worker", daemon=True)
         self.thread.start()
+
+    def start_reset(self) -> None:
+        """A job that was running when the last process died runs again, at once."""
+        with self.db.session() as s:
+            s.execute(update(Job).where(Job.status == "running").values(status="pending", not_before=None))
 
     def shutdown(self) -> None:
         self.stop.set()
@@ -96,13 +100,13 @@ class Worker:
                 self.wake.clear()
 
     def _due(self, job: Job) -> bool:
-        """Whether a pending job may run now: at once, unless its last attempt failed; then
-        ``retry_delay_s`` after that failure, doubled for each earlier one, at most
-        :data:`MAX_RETRY_WAIT_S`."""
-        if job.attempts == 0 or job.error is None or self.retry_delay_s <= 0:
-            return True
-        wait = min(self.retry_delay_s * 2 ** (job.attempts - 1), MAX_RETRY_WAIT_S)
-        return (self.clock() - as_utc(job.updated_at)).total_seconds() >= wait
+        """Whether a pending job may run now (its retry delay, if its last attempt failed, is over)."""
+        return job.not_before is None or self.clock() >= as_utc(job.not_before)
+
+    def _retry_at(self, attempts: int):
+        """When the next attempt may start after ``attempts`` attempts, the last failed:
+        ``retry_delay_s`` later, doubled for each earlier failure, at most :data:`MAX_RETRY_WAIT_S`."""
+        return self.clock() + timedelta(seconds=min(self.retry_delay_s * 2 ** (attempts - 1), MAX_RETRY_WAIT_S))
 
     def _claim(self) -> Job | None:
         if self._unclosed:
@@ -121,7 +125,7 @@ class Worker:
             if job is None:
                 return None
             res = s.execute(update(Job).where(Job.id == job.id, Job.status == "pending")
-                            .values(status="running", attempts=Job.attempts + 1, updated_at=utcnow()))
+                            .values(status="running", attempts=Job.attempts + 1, updated_at=utcnow(), not_before=None))
             if res.rowcount != 1:
                 return None
             s.refresh(job)
@@ -143,7 +147,7 @@ class Worker:
             try:
                 with self.db.session() as s:
                     s.execute(update(Job).where(Job.id == job.id, Job.status == "running").values(
-                        status="failed" if final else "pending",
+                        status="failed" if final else "pending", not_before=None if final else self._retry_at(job.attempts),
                         error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"[:4000]))
             except Exception:
                 self._unclosed.add(job.id)

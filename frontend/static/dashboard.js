@@ -113,7 +113,9 @@
       `${reason || "unknown error"}. Fix the cause, then click "Retry the failed job".`;
     if (job.status === "running") return `⏳ Running: ${what}` + (job.progress ? ` (${Math.round(job.progress * 100)}%)` : "") +
       (job.attempts > 1 ? `, attempt ${job.attempts}` : "") + (reason ? `; last error: ${reason}` : "");
-    if (job.status === "pending") return `⏳ Queued: ${what}` + (reason ? `; retrying after: ${reason}` : "");
+    const wait = job.not_before ? Math.ceil((new Date(job.not_before) - Date.now()) / 1000) : 0;
+    if (job.status === "pending") return `⏳ Queued: ${what}` + (reason ? `; retrying after: ${reason}` : "") +
+      (wait > 0 ? ` (next attempt in ${wait} s)` : "");
     return `✓ Done: ${what}.`;
   }
 

@@ -177,34 +177,42 @@ def test_an_attempt_whose_end_was_not_recorded_runs_again_and_no_other_worker_ta
 
 def test_a_failed_attempt_waits_before_the_next_one(migrated_db, tmp_path):
     """A database restart or a full disk for a moment used to use up every attempt within a
-    second: the next attempt now waits retry_delay_s, doubled after each failure."""
+    second: the next attempt now waits retry_delay_s, doubled after each failure, and the status
+    says until when; an attempt that a restart interrupted, and the experimenter's retry, run at once."""
     from datetime import timedelta
 
-    from server.models import Job, as_utc
+    from server.models import Job, as_utc, utcnow
 
     db = migrated_db
     worker = Worker(db, Renderer("policy", tmp_path / "missing.pt"), attempts=3, retry_delay_s=60.0)
     with db.session() as s:
         study, _ = svc.create_study(s, "backoff", ["ann"], **TINY_STUDY)
         study_id = study.id
+    now = utcnow()
+    worker.clock = lambda: now
 
-    def after_failure(seconds: float) -> None:
-        """Sets the worker's clock to ``seconds`` after the last failure was recorded."""
-        with db.read_session() as r:
-            failed_at = as_utc(r.scalars(select(Job).where(Job.study_id == study_id)).one().updated_at)
-        worker.clock = lambda: failed_at + timedelta(seconds=seconds)
+    def not_before():
+        return _status(db, study_id)["job"]["not_before"]
 
-    assert worker.run_one()  # attempt 1 fails
-    after_failure(59)
+    def at(t):
+        worker.clock = lambda: t
+
+    assert worker.run_one()  # attempt 1 fails at `now`
+    assert as_utc(not_before()) == now + timedelta(seconds=60)
+    at(now + timedelta(seconds=59))
     assert not worker.run_one()  # not yet due
-    after_failure(60)
+    at(now + timedelta(seconds=60))
     assert worker.run_one()  # attempt 2 fails: now twice the wait
-    after_failure(119)
+    assert as_utc(not_before()) == now + timedelta(seconds=60 + 120)
+    at(now + timedelta(seconds=179))
     assert not worker.run_one()
-    after_failure(120)
-    assert worker.run_one()
+    # A restart while waiting changes nothing; an attempt the restart interrupted runs at once.
+    with db.session() as s:
+        s.execute(svc.update(Job).where(Job.study_id == study_id).values(status="running", not_before=None))
+    Worker(db, Renderer("scripted")).start_reset()
+    assert worker.run_one()  # at 179 s: the interrupted attempt waits for nothing (and fails: 3 of 3)
     st = _status(db, study_id)
-    assert (st["job"]["status"], st["job"]["attempts"]) == ("failed", 3)
+    assert (st["job"]["status"], st["job"]["attempts"], st["job"]["not_before"]) == ("failed", 3, None)
     with db.session() as s:  # the experimenter's retry runs at once
         svc.retry_job(s, study_id)
     assert worker.run_one() and _status(db, study_id)["job"]["attempts"] == 1
