@@ -32,6 +32,7 @@ from scipy.stats import spearmanr
 
 from .experiment import ENVIRONMENTS, ExperimentConfig, controller_identity, eval_seeds, other_simulator, run_trial
 from .oracle import METRICS, MetricEvaluator, PairRenderer
+from .report import baseline_means, load_cells
 from .selection import rank_of_best_scored
 
 
@@ -122,14 +123,14 @@ def summarize(rows: list[dict], results: Path) -> str:
     lines = [f"| metric | env | best baseline | top-1 (mu from N_forward samples) | top-1 (mu from {big}) "
              "| same w | rerun = stored cell |", "|---|---|---|---|---|---|---|"]
     wins = [0, 0]
+    _, _, baselines = load_cells(results)
+    base_by = {(b["env"], b["trial"]): b["baselines"] for b in baselines}
     for metric in METRICS:
         for env in ENVIRONMENTS:
             cell = [r for r in rows if r["metric"] == metric and r["env"] == env]
             if not cell:
                 continue
-            base = [json.loads((results / "cells" / f"baselines__{env}__t{r['trial']}.json").read_text())["baselines"]
-                    for r in cell]
-            best = max(np.mean([b[name][metric] for b in base]) for name in base[0])
+            best = max(baseline_means([base_by[(env, r["trial"])] for r in cell], metric).values())
             a = np.array([r["top1_metric"] for r in cell])
             b = np.array([r["top1_metric_big_forward"] for r in cell])
             wins[0] += a.mean() >= best

@@ -44,6 +44,11 @@ def load_cells(out_dir) -> tuple[dict, list[dict], list[dict]]:
     return run, cells, baselines
 
 
+def baseline_means(bases: list[dict], metric: str) -> dict[str, float]:
+    """Each Table II baseline's ``metric``, mean over the trials' baseline files (their ``baselines``)."""
+    return {n: float(np.mean([b[n][metric] for b in bases])) for n in bases[0]}
+
+
 def summarize(run: dict, cells: list[dict], baselines: list[dict]) -> dict:
     """The whole ``results.json`` document (see the module doc of :mod:`preference.experiment`)."""
     order = lambda seq, ref: [x for x in ref if x in seq]  # noqa: E731
@@ -62,7 +67,7 @@ def summarize(run: dict, cells: list[dict], baselines: list[dict]) -> dict:
             bases = [base_by[(env, t)] for t in trials if (env, t) in base_by]
             if bases:
                 names = list(bases[0])
-                means = {n: float(np.mean([b[n][metric] for b in bases])) for n in names}
+                means = baseline_means(bases, metric)
                 best = max(means, key=means.get)
                 entry["baselines"] = {n: {"mean": means[n], "sd": _sd([b[n][metric] for b in bases])}
                                       for n in names}

@@ -77,9 +77,7 @@ def study_create(
     """Create a study; prints each participant's link (tokens are shown only now)."""
     from pydantic import ValidationError
 
-    from server.db import Database
     from server.errors import ServiceError
-    from server.migrate import upgrade
     from server.schemas import StudyCreate
     from server.services import create_study
 
@@ -92,8 +90,7 @@ def study_create(
     except ValidationError as exc:
         err = exc.errors()[0]
         raise typer.BadParameter(err["msg"], param_hint="--" + str(err["loc"][0]).replace("_", "-")) from None
-    upgrade(settings.url)
-    db = Database(settings.url)
+    db = _study_db(settings)
     try:
         with db.session() as s:
             study, tokens = create_study(s, body.name, body.participants,
@@ -101,6 +98,8 @@ def study_create(
     except ServiceError as exc:
         option = {"pairs_per_participant": "--pairs", "participants": "--participants"}.get(exc.extra.get("field"))
         raise typer.BadParameter(exc.message, param_hint=option) from None
+    finally:
+        db.dispose()
     typer.echo(f"study {study.id} '{study.name}' created (iteration 1 renders when the server runs)")
     for n, t in tokens:
         typer.echo(f"  {n}: {settings.base_url}/p/{t}")
@@ -108,12 +107,12 @@ def study_create(
     typer.echo(f"experimenter API: {settings.base_url}/api, admin token from {src}")
 
 
-def _study_db():
-    """The database of the current settings, migrated (as ``prefnav serve`` would)."""
+def _study_db(settings=None):
+    """The database of ``settings`` (default: the current ones), migrated as ``prefnav serve`` would."""
     from server.db import Database
     from server.migrate import DatabaseUnreachable, upgrade
 
-    settings = _settings()
+    settings = settings or _settings()
     try:
         upgrade(settings.url)
     except DatabaseUnreachable as exc:

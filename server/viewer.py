@@ -552,12 +552,10 @@ class StudyViewer:
             except LookupError as exc:
                 self._show_invalid(sess, str(exc))
                 return
-        for what in ("layout", "dt"):
-            values = {getattr(sd, what) for sd in sides.values()}
-            if len(values) > 1:  # one scene and one clock show both sides
-                shown = ", ".join(f"#{sd.trajectory_id}: {getattr(sd, what)}" for sd in sides.values())
-                self._show_invalid(sess, f"These trajectories differ in {'layout' if what == 'layout' else 'time step'} "
-                                         f"({shown}): replay them one at a time.")
+        for attr, label in (("layout", "layout"), ("dt", "time step")):
+            if len({getattr(sd, attr) for sd in sides.values()}) > 1:  # one scene and one clock show both sides
+                shown = ", ".join(f"#{sd.trajectory_id}: {getattr(sd, attr)}" for sd in sides.values())
+                self._show_invalid(sess, f"These trajectories differ in {label} ({shown}): replay them one at a time.")
                 return
         ids = ", ".join(f"{n} = #{sd.trajectory_id}" for n, sd in sides.items())
         wtxt = "\n".join(f"- **{n}**: " + ", ".join(f"{nm.removeprefix('w_')} {x:.2f}{(' ' + u) if u else ''}"
