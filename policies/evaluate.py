@@ -186,6 +186,30 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
     return Evaluation(table3, collisions, rows, corr, sweep, fixed_w, alone, steps, source_digest())
 
 
+def speed_confounds(adaptation: list[dict]) -> dict:
+    """What the mean speed follows over the random w, besides w_maxV: Spearman of w_social with
+    it, and of w_maxV with it within the w of weak (w_social >= -0.5) and of strong social terms.
+
+    The issue's maxV target ranks speed over w that also vary the social terms; a policy that
+    slows for strong ones fails it even when it keeps to w_maxV among w of like social terms.
+    Computed from the adaptation rows, so ``--report-only`` rebuilds it. A group of fewer than
+    3 w gets None.
+    """
+    rand = [r for r in adaptation if r["w_name"].startswith("random_")]
+
+    def rho(rows, key):
+        if len(rows) < 3:
+            return None
+        x, y = [r[key] for r in rows], [r["mean_speed"] for r in rows]
+        return float(spearmanr(x, y)[0]) if np.ptp(x) > 0 and np.ptp(y) > 0 else None
+
+    weak = [r for r in rand if r["w_social"] >= -0.5]
+    strong = [r for r in rand if r["w_social"] < -0.5]
+    return {"social_vs_speed": rho(rand, "w_social"),
+            "maxV_vs_speed_weak_social": rho(weak, "w_maxV"), "n_weak_social": len(weak),
+            "maxV_vs_speed_strong_social": rho(strong, "w_maxV"), "n_strong_social": len(strong)}
+
+
 def wins(ev: Evaluation) -> dict[str, int]:
     """Cells per environment where the policy's score beats the scripted controller's."""
     return {env: sum(t["policy"][n] > t["scripted"][n] for n in P.BASELINES) for env, t in ev.table3.items()}
@@ -262,12 +286,18 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
         lines.append(f"| {r['w_name']} | {r['w_maxV']:.2f} | {r['w_maxW']:.2f} | {r['w_socialLimit']:.2f} | {r['w_social']:.2f} | "
                      + " | ".join(f"{r[c]:.2f}" for c in ADAPT_COLUMNS) + " |")
     c = ev.correlations
+    conf = speed_confounds(ev.adaptation)
     lines += ["", "## Spearman correlations over the 20 random w", "",
               f"- w_maxV vs mean speed: {c['maxV_vs_speed']:.3f} (target >= {SPEARMAN_TARGETS['maxV_vs_speed']})",
               f"- w_maxW vs mean |omega|: {c['maxW_vs_abs_angular']:.3f} "
               f"(target >= {SPEARMAN_TARGETS['maxW_vs_abs_angular']})",
               f"- w_socialLimit vs mean t_social, {c['n_social_w']} w with w_social < -0.5: "
               f"{c['socialLimit_vs_t_social']:.3f} (target >= {SPEARMAN_TARGETS['socialLimit_vs_t_social']})", "",
+              "What the mean speed follows over the same 20 w (not targets): "
+              f"w_social {_cell(conf['social_vs_speed'])} (positive: faster where w_social is nearer 0); "
+              f"w_maxV among the {conf['n_weak_social']} w with w_social >= -0.5 "
+              f"{_cell(conf['maxV_vs_speed_weak_social'])}, among the {conf['n_strong_social']} with "
+              f"w_social < -0.5 {_cell(conf['maxV_vs_speed_strong_social'])}.", "",
               "## Speed sweep: w_maxV on a grid with the penalties held fixed", "",
               "The reward part of Table II (w_stop, w_socialLimit, w_social) is fixed per line, the other "
               f"motion numbers are Table II's mid; mean over the {len(ev.table3)} environments. Mean speed, "
@@ -286,7 +316,7 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
               + ", ".join(f"reward {p} " + ("— (constant speed)" if fixed[p] is None else f"{fixed[p]:.3f}")
                           for p in SWEEP_REWARD_PARTS), ""]
     doc = {"title": title, "steps": ev.steps, "simulator": ev.simulator, "criteria": crit, "table3": ev.table3, "wins": w, "collisions": ev.collisions, "correlations": c,
-           "adaptation": ev.adaptation, "speed_sweep": ev.sweep, "alone": ev.alone}
+           "speed_confounds": conf, "adaptation": ev.adaptation, "speed_sweep": ev.sweep, "alone": ev.alone}
     lines += _alone_section(ev)
     _write_rows(out / "alone.csv", ev.alone)
     fixed_csv = out / "fixed_w.csv"

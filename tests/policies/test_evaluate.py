@@ -221,3 +221,24 @@ def test_report_only_rebuilds_the_same_report_from_its_json(short_evaluation, tm
     res = CliRunner().invoke(app, ["evaluate", "--out", str(tmp_path), "--report-only"])
     assert res.exit_code == 2 and "has no alone" in " ".join(res.output.split())
     assert {p.name: p.stat().st_mtime_ns for p in tmp_path.iterdir()} == before
+
+
+def test_speed_confounds_by_hand():
+    from policies.evaluate import speed_confounds
+
+    # speed = maxV scaled down by the social terms: within each social group it follows maxV
+    # exactly, but over all 8 w it follows w_social, which is what the maxV target cannot see
+    rows = [{"w_name": "min_min", "w_social": 0.0, "w_maxV": 1.2, "mean_speed": 9.9}]  # not random: ignored
+    for k, (social, max_v) in enumerate([(0.0, 0.4), (-0.1, 0.6), (-0.2, 0.8), (-0.3, 1.0),
+                                         (-0.7, 0.5), (-0.8, 0.7), (-0.9, 0.9), (-1.0, 1.1)]):
+        rows.append({"w_name": f"random_{k:02d}", "w_social": social, "w_maxV": max_v,
+                     "mean_speed": max_v * (0.2 if social < -0.5 else 1.0)})
+    c = speed_confounds(rows)
+    assert c["n_weak_social"] == 4 and c["n_strong_social"] == 4
+    assert c["maxV_vs_speed_weak_social"] == pytest.approx(1.0)
+    assert c["maxV_vs_speed_strong_social"] == pytest.approx(1.0)
+    # ranks (w_social, speed): (8,5) (7,6) (6,7) (5,8) (4,1) (3,2) (2,3) (1,4); sum d^2 = 40
+    assert c["social_vs_speed"] == pytest.approx(1 - 6 * 40 / (8 * 63))
+    # too few w in a group, or a constant speed, is no correlation
+    c = speed_confounds(rows[:3] + [{**r, "mean_speed": 0.3} for r in rows[5:]])
+    assert c["maxV_vs_speed_weak_social"] is None and c["maxV_vs_speed_strong_social"] is None
