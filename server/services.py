@@ -164,6 +164,10 @@ def start_validation(session: Session, study_id: int) -> Study:
     total = study.settings["iterations"]
     if failed := _failed_note(session, study):
         raise _conflict(study, failed)
+    if study.state in ("validating", "done"):
+        ran = "is under way" if study.state == "validating" else (
+            "has run" if int(study.settings["validation_per_participant"]) > 0 else "is not part of it (validation 0)")
+        raise _conflict(study, f"the study is {study.state}: its validation {ran}")
     if study.state != "ready" or study.iteration < total or study.w_best is None:
         raise _conflict(study, f"validation starts after all {total} iterations are trained")
     if int(study.settings["validation_per_participant"]) < 1:
@@ -248,6 +252,9 @@ def cast_vote(session: Session, participant: Participant, query_id: int, choice:
     The last vote of an iteration moves the study to training and queues the job in the same
     transaction, so an acknowledged vote and its consequence are committed together.
 
+    Only a pair already shown (``shown_at``, stamped by ``/api/me/next`` and the viewer) takes a
+    vote: ids are sequential, and a participant must not judge their later pairs unseen.
+
     This runs under the write lock that every vote queues on, so the usual case is kept to
     four statements: the unique constraints on (participant, request_id) and on the query
     stand in for looking first. Only a refused insert (a replay, a contradiction) or a query
@@ -257,7 +264,8 @@ def cast_vote(session: Session, participant: Participant, query_id: int, choice:
         raise InvalidInput("choice must be 'A' or 'B'", field="choice")
     study = get_study(session, participant.study_id, lock=True)
     q = session.get(Query, query_id)
-    if q is not None and q.participant_id == participant.id and (q.kind, q.iteration) == _open_round(study):
+    if (q is not None and q.participant_id == participant.id and q.shown_at is not None
+            and (q.kind, q.iteration) == _open_round(study)):
         vote = Vote(query_id=q.id, participant_id=participant.id, choice=choice, request_id=request_id)
         session.add(vote)
         try:
@@ -301,6 +309,8 @@ def _settle_vote(session: Session, participant: Participant, query_id: int, choi
         raise Conflict(f"query {query_id} already has the vote {q.vote.choice}", choice=q.vote.choice)
     if (q.kind, q.iteration) != _open_round(study):
         raise _conflict(study, f"query {query_id} is not open for votes")
+    if q.shown_at is None:  # pairs are judged in the order they are shown, each after it was shown
+        raise Conflict(f"query {query_id} has not been shown to you yet; GET /api/me/next gives your next pair")
     raise Conflict("a concurrent vote on this query or with this request_id won; fetch it again")
 
 

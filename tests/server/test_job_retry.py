@@ -83,6 +83,7 @@ def test_a_failed_validation_job_asks_for_a_retry_not_for_votes(migrated_db):
     with db.read_session() as read, db.session() as write:
         me = svc.participant_by_token(read, tokens[0][1])
         for q in read.scalars(select(svc.Query).where(svc.Query.participant_id == me.id)).all():
+            svc.mark_shown(write, q.id)  # as /api/me/next does: only a pair shown takes a vote
             svc.cast_vote(write, me, q.id, "A", f"r{q.id}")
     assert worker.run_one()  # trains: the study is ready for validation
     with db.session() as s:

@@ -36,9 +36,13 @@ def study(db):
     return study_id, tokens, queries
 
 
-def vote(db, token, query_id, choice="A", request_id="r"):
+def vote(db, token, query_id, choice="A", request_id="r", shown=True):
+    """Cast a vote; ``shown``: first stamp the pair as shown, as /api/me/next and the viewer do."""
     with db.read_session() as read, db.session() as write:
         me = svc.participant_by_token(read, token)
+        q = write.get(Query, query_id)
+        if shown and q is not None and q.participant_id == me.id:
+            svc.mark_shown(write, query_id)
         v, replayed = svc.cast_vote(write, me, query_id, choice, request_id)
         return v.id, v.query_id, v.choice, replayed
 
@@ -67,6 +71,31 @@ def test_a_vote_before_the_round_opens_is_refused_and_nothing_is_stored(db, stud
     start(db, study_id)
     assert vote(db, tok["ann"], qs["ann"][0], request_id="early")[3] is False
     assert n_votes(db) == 1
+
+
+def test_a_pair_not_shown_yet_takes_no_vote(db, study):
+    """Query ids are sequential: before, a participant could judge their later pairs unseen (the
+    REST API took a vote on any open query of theirs). Pairs are shown, and judged, in turn."""
+    from server.api import next_payload
+
+    study_id, tok, qs = study
+    start(db, study_id)
+
+    def shown_next():
+        with db.read_session() as read, db.session() as write:
+            return next_payload(write, read, svc.participant_by_token(read, tok["ann"]))["query_id"]
+
+    for blind in qs["ann"]:
+        with pytest.raises(svc.Conflict, match=rf"query {blind} has not been shown to you yet; GET /api/me/next"):
+            vote(db, tok["ann"], blind, request_id=f"blind-{blind}", shown=False)
+    assert n_votes(db) == 0
+    assert shown_next() == qs["ann"][0]
+    with pytest.raises(svc.Conflict, match=f"query {qs['ann'][1]} has not been shown"):
+        vote(db, tok["ann"], qs["ann"][1], request_id="ahead", shown=False)  # the next one, not yet
+    assert vote(db, tok["ann"], qs["ann"][0], request_id="first", shown=False)[3] is False
+    assert shown_next() == qs["ann"][1]
+    assert vote(db, tok["ann"], qs["ann"][1], request_id="second", shown=False)[3] is False
+    assert n_votes(db) == 2
 
 
 def test_replays_and_contradictions(db, study):
@@ -171,6 +200,8 @@ def test_a_study_without_validation_is_done_after_its_last_iteration(db):
         nxt = svc.next_for(r, r.get(Participant, me.id))
     assert (st["state"], st["next_action"]) == ("done", "none") and st["w_best"] is not None
     assert nxt["status"] == "done"
+    with db.session() as s, pytest.raises(svc.Conflict, match=r"^the study is done: its validation is not part of it \(validation 0\)$"):
+        svc.start_validation(s, study_id)
 
     # A study trained before this rule sits at ready, offered a validation: starting it ends it.
     with db.session() as s:
