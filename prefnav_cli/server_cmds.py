@@ -1,6 +1,10 @@
 """``prefnav serve`` and ``prefnav study create|status|retry``."""
 from __future__ import annotations
 
+import errno
+import json
+import os
+from pathlib import Path
 from typing import Optional
 
 import typer
@@ -22,7 +26,7 @@ def _settings(**overrides):
 @app.command()
 def serve(
     host: Optional[str] = typer.Option(None, "--host", help="API host (PREFNAV_HOST, default 127.0.0.1)."),
-    port: Optional[int] = typer.Option(None, "--port", help="API port (PREFNAV_PORT, default 8000)."),
+    port: Optional[int] = typer.Option(None, "--port", min=1, max=65535, help="API port (PREFNAV_PORT, default 8000)."),
     demo: bool = typer.Option(False, "--demo", help="Create a demo study (5 participants, rounds open by themselves) if there is none."),
 ):
     """Run the study server: migrations, REST API, background worker."""
@@ -36,6 +40,12 @@ def serve(
     from server.services import create_study
 
     settings = _settings(host=host, port=port)
+    busy = _port_taken(settings.host, settings.port)
+    if busy:
+        # Before migrations and the viewer: uvicorn would find out only after both had started.
+        typer.echo(f"prefnav serve: cannot listen on {settings.host}:{settings.port} ({busy}); "
+                   "choose another with --port or PREFNAV_PORT", err=True)
+        raise typer.Exit(2)
     try:
         app_ = create_app(settings)
     except (DatabaseUnreachable, SettingsError) as exc:
@@ -51,12 +61,37 @@ def serve(
                 typer.echo(f"demo study {study.id} created (each round opens by itself once rendered); participant links:")
                 for name, tok in tokens:
                     typer.echo(f"  {name:>6}: {settings.base_url}/p/{tok}")
+                demo_links = settings.data_dir / "demo-links.json"  # an earlier demo's is replaced: its study is gone
+                try:
+                    _write_links(demo_links, study, tokens, settings.base_url, replace=True)
+                    typer.echo(f"  (also in {demo_links}, for `prefnav bots --study {study.id} --links {demo_links}`)")
+                except OSError as exc:
+                    typer.echo(f"prefnav serve: could not write {demo_links} ({exc.strerror})", err=True)
     typer.echo(f"prefnav: experimenter dashboard on {settings.base_url}/dashboard (log in with the admin token)")
     source = "PREFNAV_ADMIN_TOKEN" if settings.admin_token else (
         "printed above (first start)" if app_.state.admin_token_generated else "generated at first start (only its hash is stored; set PREFNAV_ADMIN_TOKEN to replace it)")
     typer.echo(f"prefnav: API on {settings.base_url}/api (docs {settings.base_url}/docs); admin token: {source}; "
                f"database {_safe_url(settings.url)}")
     uvicorn.run(app_, host=settings.host, port=settings.port, log_level="info")
+
+
+def _port_taken(host: str, port: int) -> str | None:
+    """Why ``host:port`` cannot be listened on (in use, an unknown host), or None if it can."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as exc:
+        return f"host {host!r}: {exc.strerror}"
+    family, kind, proto, _, addr = infos[0]
+    with socket.socket(family, kind, proto) as sock:
+        # as uvicorn binds: SO_REUSEADDR, so a port left in TIME_WAIT by a stopped server is free
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind(addr)
+        except OSError as exc:
+            return "the port is in use" if exc.errno == errno.EADDRINUSE else exc.strerror or str(exc)
+    return None
 
 
 study_app = typer.Typer(help="Create and inspect studies (same service code as the REST API).")
@@ -73,6 +108,9 @@ def study_create(
     validation: Optional[int] = typer.Option(None, "--validation", min=0, max=50, help="Validation judgements per participant."),
     seed: Optional[int] = typer.Option(None, "--seed", min=0),
     controller: Optional[str] = typer.Option(None, "--controller", help="policy or scripted."),
+    links: Optional[Path] = typer.Option(
+        None, "--links", dir_okay=False,
+        help="Also write the links to this new JSON file (as POST /api/studies answers; `prefnav bots --links` reads it)."),
 ):
     """Create a study; prints each participant's link (tokens are shown only now)."""
     from pydantic import ValidationError
@@ -82,6 +120,12 @@ def study_create(
     from server.services import create_study
 
     settings = _settings()
+    if links is not None:  # checked first: the tokens exist only now, a file that cannot take them loses them
+        if links.exists():
+            raise typer.BadParameter(f"{links} exists (it may hold another study's tokens); give a new file",
+                                     param_hint="--links")
+        if not links.parent.is_dir():
+            raise typer.BadParameter(f"no directory {links.parent}", param_hint="--links")
     names = [p.strip() for p in participants.split(",")]
     try:
         body = StudyCreate(name=name, participants=names, iterations=iterations, pairs_per_participant=pairs,
@@ -89,7 +133,7 @@ def study_create(
                            controller=controller)
     except ValidationError as exc:
         err = exc.errors()[0]
-        raise typer.BadParameter(err["msg"], param_hint="--" + str(err["loc"][0]).replace("_", "-")) from None
+        raise typer.BadParameter(err["msg"].removeprefix("Value error, "), param_hint="--" + str(err["loc"][0]).replace("_", "-")) from None
     db = _study_db(settings)
     try:
         with db.session() as s:
@@ -103,8 +147,30 @@ def study_create(
     typer.echo(f"study {study.id} '{study.name}' created (iteration 1 renders when the server runs)")
     for n, t in tokens:
         typer.echo(f"  {n}: {settings.base_url}/p/{t}")
+    if links is not None:
+        try:
+            _write_links(links, study, tokens, settings.base_url, replace=False)
+        except OSError as exc:  # the study exists: its links are printed above
+            typer.echo(f"prefnav study create: could not write {links} ({exc.strerror}); the links are above", err=True)
+            raise typer.Exit(1) from None
+        typer.echo(f"links written to {links}")
     src = "PREFNAV_ADMIN_TOKEN" if settings.admin_token else "the token `prefnav serve` printed at its first start"
     typer.echo(f"experimenter API: {settings.base_url}/api, admin token from {src}")
+
+
+def _write_links(path: Path, study, tokens, base_url: str, *, replace: bool) -> None:
+    """The links as ``POST /api/studies`` answers them, in a file only its owner can read (the
+    tokens are the participants' passwords); ``replace=False`` never touches an existing file."""
+    doc = {"id": study.id, "name": study.name,
+           "participants": [{"name": n, "token": t, "url": f"{base_url}/p/{t}"} for n, t in tokens]}
+    target = path.with_name(path.name + ".tmp") if replace else path
+    if replace:
+        target.unlink(missing_ok=True)  # left by an interrupted write
+    fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        json.dump(doc, f, indent=1)
+    if replace:
+        os.replace(target, path)
 
 
 def _study_db(settings=None):
@@ -162,8 +228,11 @@ def study_status(
                    f"next: {st['next_action']}; {_job_line(st['job'])}")
         if study_id is None:
             continue
-        for p in st["progress"]:
-            typer.echo(f"  {p['name']}: {p['voted']} of {p['assigned']} votes this round")
+        if any(p["assigned"] for p in st["progress"]):
+            for p in st["progress"]:
+                typer.echo(f"  {p['name']}: {p['voted']} of {p['assigned']} votes this round")
+        else:  # between rounds, or done: "0 of 0" for each would say nothing
+            typer.echo(f"  no round open for votes; participants: {', '.join(p['name'] for p in st['progress'])}")
         if st["w_best"] is not None:
             typer.echo(f"  w_best: {svc.P.describe(st['w_best'])}")
         if st["job"] and st["job"]["error"] and st["job"]["status"] != "done":

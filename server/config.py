@@ -67,8 +67,9 @@ class Settings(BaseSettings):
     db_wait_s: float = Field(30.0, ge=0, description="How long the server waits at start for the database to accept a connection.")
     admin_token: str | None = Field(None, description="Experimenter token; generated and printed once if unset.")
     host: str = "127.0.0.1"
-    port: int = 8000
-    viser_port: int = Field(8080, description="Port of the participant viewer (viser); the next free one if taken.")
+    port: int = Field(8000, ge=1, le=65535, description="Port of the REST API, dashboard and pages.")
+    viser_port: int = Field(8080, ge=1, le=65535,
+                            description="Port of the participant viewer (viser); the next free one if taken.")
     viser_enabled: bool = Field(True, description="Run the participant viewer (viser) beside the API.")
     viser_host: str | None = Field(None, description="Interface the viewer binds; default HOST.")
     viser_public_url: str | None = Field(

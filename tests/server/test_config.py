@@ -49,3 +49,29 @@ def test_a_bad_study_default_stops_the_start_naming_the_variable(tmp_path, monke
     result = CliRunner().invoke(cli, ["serve"])
     assert result.exit_code == 2 and "PREFNAV_CORS_ORIGINS: not JSON" in result.output, result.output
     assert not (tmp_path / "data").exists()
+
+
+def test_serve_refuses_a_port_it_cannot_listen_on_before_making_anything(tmp_path, monkeypatch):
+    """Before, ``--port 99999`` listened on 34463 (mod 65536) and ``--port -1`` or a port in use
+    failed only after migrations and the viewer had started."""
+    import socket
+
+    from typer.testing import CliRunner
+
+    from prefnav_cli.main import app as cli
+
+    monkeypatch.chdir(tmp_path)
+    env = {"PREFNAV_DATA_DIR": str(tmp_path / "data")}
+    for bad in ("99999", "0", "-1"):
+        result = CliRunner().invoke(cli, ["serve", "--port", bad], env=env)
+        assert result.exit_code == 2 and "--port" in result.output, result.output
+    result = CliRunner().invoke(cli, ["serve"], env={**env, "PREFNAV_PORT": "99999"})
+    assert result.exit_code == 2 and "PREFNAV_PORT='99999'" in result.output, result.output
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        result = CliRunner().invoke(cli, ["serve", "--port", str(port)], env=env)
+    assert result.exit_code == 2, result.output
+    assert f"cannot listen on 127.0.0.1:{port} (the port is in use)" in " ".join(result.output.split())
+    assert not (tmp_path / "data").exists()  # no database was made or migrated

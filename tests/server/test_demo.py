@@ -56,6 +56,13 @@ def test_demo_links_lead_to_pairs_and_a_restart_keeps_the_one_study(tmp_path):
         assert all(base == server.url for _, base, _ in links)
         assert f"experimenter dashboard on {server.url}/dashboard" in server.output
         assert "generated admin token" in server.output
+        # the same links in a file that `prefnav bots --links` reads, readable by its owner only
+        from prefnav_cli.bots_cmds import read_tokens
+
+        links_file = tmp_path / "demo-links.json"
+        assert f"(also in {links_file}, for `prefnav bots --study 1 --links {links_file}`)" in server.output
+        assert read_tokens(links_file, None, 1) == [tok for _, _, tok in links]
+        assert links_file.stat().st_mode & 0o777 == 0o600
         # Nobody starts iteration 1: the demo's rounds open by themselves once rendered, and
         # the printed link's token gets a pair rendered with the shipped policy.
         waits: list[str] = []

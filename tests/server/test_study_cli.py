@@ -34,7 +34,8 @@ def test_bad_options_are_refused_by_name_and_create_nothing(cli):
     code, out = cli("create", "--name", "x", "--participants", "ann", "--controller", "moon")
     assert code == 2 and "--controller" in out, out
     code, out = cli("create", "--name", "x", "--participants", "ann,ann")
-    assert code == 2 and "--participants" in out, out
+    assert code == 2 and "--participants" in out and "Value error" not in out, out
+    assert "--participants: participant names must be unique" in out, out
     code, out = cli("create", "--name", "x", "--participants", "ann", "--pairs", "1")
     assert code == 2 and "--pairs" in out and "a round needs at least 2 pairs" in out, out
     assert cli("status") == (0, "no studies yet: prefnav study create, or the dashboard")
@@ -62,7 +63,7 @@ def test_status_shows_a_failed_job_and_retry_runs_it_again(cli, tmp_path):
         assert code == 0
         assert "next: retry_job; prepare job of iteration 1: failed after 1 attempt" in out, out
         assert f"last error: PolicyLoadError: no policy checkpoint at {checkpoint}" in out
-        assert "ann: 0 of 0 votes this round" in out and out.endswith("fix the cause, then: prefnav study retry 1")
+        assert "no round open for votes; participants: ann, bob" in out and out.endswith("fix the cause, then: prefnav study retry 1")
 
         shutil.copyfile(DEFAULT_CHECKPOINT, checkpoint)
         code, out = cli("retry", "1")
@@ -75,3 +76,39 @@ def test_status_shows_a_failed_job_and_retry_runs_it_again(cli, tmp_path):
     code, out = cli("status")
     assert (code, out) == (0, "study 1 'cafe pilot': draft, iteration 0 of 1, next: start_iteration; "
                               "prepare job of iteration 1: done")
+    from server import services as svc
+
+    db = Database(cli.url)
+    try:
+        with db.session() as s:
+            svc.start_iteration(s, 1)
+    finally:
+        db.dispose()
+    code, out = cli("status", "1")
+    assert code == 0 and "ann: 0 of 1 votes this round bob: 0 of 1 votes this round" in out, out
+
+
+def test_create_writes_the_links_file_that_bots_read_and_never_overwrites_one(cli, tmp_path):
+    import json
+    import re
+    import stat
+
+    from prefnav_cli.bots_cmds import read_tokens
+
+    links = tmp_path / "study-links.json"
+    code, out = cli("create", "--name", "pilot", "--participants", "ann,bob", "--links", str(links))
+    assert code == 0 and f"links written to {links}" in out, out
+    printed = re.findall(r"http://study\.example/p/(\S+)", out)
+    doc = json.loads(links.read_text())
+    assert doc["id"] == 1 and doc["name"] == "pilot"
+    assert [(p["name"], p["token"]) for p in doc["participants"]] == list(zip(["ann", "bob"], printed))
+    assert doc["participants"][0]["url"] == f"http://study.example/p/{printed[0]}"
+    assert stat.S_IMODE(links.stat().st_mode) == 0o600  # the tokens are the participants' passwords
+    assert read_tokens(links, None, 1) == printed
+    # refused before a study is made: an existing file may hold another study's only copy of its tokens
+    for target, why in ((links, "exists"), (tmp_path / "nowhere" / "l.json", "no directory")):
+        code, out = cli("create", "--name", "second", "--participants", "cy", "--links", str(target))
+        assert code == 2 and "--links" in out and why in out, out
+    assert json.loads(links.read_text()) == doc
+    code, out = cli("status")
+    assert code == 0 and "study 1 'pilot'" in out and "study 2" not in out, out
