@@ -110,7 +110,10 @@ def start_iteration(study_id: StudyId, session: SessionDep, _: AdminDep):
 @router.get("/studies/{study_id}/iterations/{k}", tags=["experimenter"])
 def get_iteration(study_id: StudyId, k: IterNo, session: ReadSessionDep, _: AdminDep) -> dict:
     study = svc.get_study(session, study_id)
-    kind = svc.VALIDATION if k == study.settings["iterations"] + 1 else svc.OPTIMIZE
+    total = study.settings["iterations"]
+    if k > total + 1:  # never: not a round that is still to come
+        raise HTTPException(404, f"study {study_id} has {total} iterations; k = {total + 1} is its validation")
+    kind = svc.VALIDATION if k == total + 1 else svc.OPTIMIZE
     qs = session.scalars(select(Query).where(Query.study_id == study.id, Query.kind == kind, Query.iteration == k)
                          .order_by(Query.index)).all()
     if not qs:

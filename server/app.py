@@ -7,6 +7,8 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from sqlalchemy.engine import make_url
@@ -24,6 +26,23 @@ from server.worker import Worker
 
 log = logging.getLogger("prefnav.server")
 FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
+
+
+#: The longest input a 422 answer repeats back (a 5,000-character name was echoed whole).
+MAX_ECHOED_INPUT = 200
+
+
+def readable_errors(errors) -> list:
+    """FastAPI's 422 ``detail`` list, for people: pydantic's "Value error, " prefix on our own
+    validators' messages is dropped and a long input is cut (``loc``, ``type`` stay as they are)."""
+    out = []
+    for e in jsonable_encoder(errors):
+        e = dict(e)
+        e["msg"] = e.get("msg", "").removeprefix("Value error, ")
+        if isinstance(e.get("input"), str) and len(e["input"]) > MAX_ECHOED_INPUT:
+            e["input"] = e["input"][:MAX_ECHOED_INPUT] + f"... ({len(e['input'])} characters)"
+        out.append(e)
+    return out
 
 
 def create_app(settings: Settings | None = None, start_worker: bool | None = None) -> FastAPI:
@@ -90,6 +109,10 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, exc: ServiceError):
         return JSONResponse({"detail": exc.message, **exc.extra}, status_code=exc.status_code)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid_request(request: Request, exc: RequestValidationError):
+        return JSONResponse({"detail": readable_errors(exc.errors())}, status_code=422)
 
     app.include_router(router)
     app.include_router(pages_router)

@@ -69,3 +69,19 @@ def test_invalid_bodies_are_422_naming_the_field(server, admin):
         assert r.status_code == 422, body
         assert field in r.text, (field, r.text)
     assert httpx.get(url + "/api/studies", headers=admin).json() == []  # nothing was created
+
+
+def test_422_messages_read_as_sentences_and_do_not_echo_long_inputs(server, admin):
+    """Before, our validators' messages came prefixed "Value error, " and a 5,000-character name
+    was repeated back whole."""
+    r = httpx.post(server.url + "/api/studies", json={"name": "x", "participants": ["a", "a"]}, headers=admin)
+    (err,) = r.json()["detail"]
+    assert r.status_code == 422 and err["loc"] == ["body", "participants"], r.text
+    assert err["msg"] == "participant names must be unique", err
+    long = "n" * 5000
+    r = httpx.post(server.url + "/api/studies", json={"name": long, "participants": ["a"]}, headers=admin)
+    (err,) = r.json()["detail"]
+    assert r.status_code == 422 and err["loc"] == ["body", "name"] and err["type"] == "string_too_long", r.text
+    assert err["input"] == "n" * 200 + "... (5000 characters)"
+    assert len(r.text) < 1000
+    assert httpx.get(server.url + "/api/studies", headers=admin).json() == []

@@ -64,6 +64,10 @@ def test_full_study_two_iterations_and_validation(server, admin):
     st = wait_for(url, sid, lambda s: s["state"] == "done")
     finished = httpx.get(url + "/api/me/next", headers=bearer(tokens[0])).json()
     assert finished["status"] == "done" and finished["title"] == "Done, thank you!", finished
+    again = httpx.post(f"{url}/api/studies/{sid}/validation", headers=admin)  # once is all
+    assert again.status_code == 409 and again.json()["detail"] == "the study is done: its validation has run", again.text
+    beyond = httpx.get(f"{url}/api/studies/{sid}/iterations/4", headers=admin)  # 2 iterations + validation
+    assert beyond.status_code == 404 and beyond.json()["detail"] == f"study {sid} has 2 iterations; k = 3 is its validation"
 
     summ = httpx.get(f"{url}/api/studies/{sid}/summary", headers=admin).json()
     assert len(summ["candidates"]) >= 10
