@@ -92,12 +92,20 @@
   }
 
   function select(id) {
+    const st = S.studies.find((s) => s.id === id);
+    if (!st) {  // a link to a study that is not (or no longer) there: say so, show no empty study
+      S.selected = null;
+      history.replaceState(null, "", location.pathname);
+      $("study").hidden = true; $("empty").hidden = false;
+      $("empty").textContent = `There is no study #${id}. Select a study on the left, or create one.`;
+      renderList();
+      return;
+    }
     S.selected = id; S.summaryKey = null; S.queriesKey = null; S.qIter = null;
     history.replaceState(null, "", "?study=" + id);
     $("empty").hidden = true; $("study").hidden = false;
     renderList();
-    const st = S.studies.find((s) => s.id === id);
-    if (st) renderStudy(st);
+    renderStudy(st);
   }
 
   // A job's error is "Type: message" and then the traceback's last frames.
@@ -123,7 +131,7 @@
     $("s-name").textContent = `#${st.id} ${st.name}`;
     const b = $("s-state"); const nb = badge(st); b.className = nb.className; b.textContent = nb.textContent;
     const validates = st.settings.validation_per_participant > 0;
-    $("s-round").textContent = st.state === "validating" || st.state === "done" ? `${st.iterations} iterations` + (validates ? " + validation" : "")
+    $("s-round").textContent = st.state === "validating" || st.state === "done" ? `${st.iterations} iteration${st.iterations === 1 ? "" : "s"}` + (validates ? " + validation" : "")
       : `iteration ${st.iteration} of ${st.iterations}` + (st.prepared > st.iteration ? ` · iteration ${st.prepared} rendered` : "");
     $("s-created").textContent = "created " + new Date(st.created_at).toLocaleString();
     $("s-job").textContent = jobText(st.job, st);
@@ -282,6 +290,9 @@
     if (!has) return;
     const names = sm.param_names;
     const best = sm.w_best;
+    // the study's own w_best (status, export) is set once the last iteration is trained
+    const final = st.w_best !== null && st.w_best !== undefined;
+    $("w-best-when").textContent = best && !final ? `so far, after iteration ${sm.history.length}; final after iteration ${st.iterations}` : "";
     $("w-best").innerHTML = best ? names.map((n, i) => `<dt>${n}</dt><dd>${wText(n, best[i])}</dd>`).join("")
       : "<dt>—</dt><dd>after the first iteration</dd>";
     const ag = sm.model_agreement;
@@ -295,7 +306,9 @@
     else hist.innerHTML = '<p class="muted small">after the first iteration</p>';
     const val = $("chart-validation"); val.innerHTML = "";
     const v = sm.validation;
-    val.appendChild(C.proportion(v && v.n ? {k: v.k, n: v.n, lo: v.ci95[0], hi: v.ci95[1]} : {k: 0, n: 0}));
+    if (!(st.settings.validation_per_participant > 0)) {
+      val.innerHTML = '<p class="muted small">This study has no validation (validation judgements per participant: 0).</p>';
+    } else val.appendChild(C.proportion(v && v.n ? {k: v.k, n: v.n, lo: v.ci95[0], hi: v.ci95[1]} : {k: 0, n: 0}));
     if (v) val.appendChild(Object.assign(document.createElement("p"), {className: "small muted",
       textContent: `${v.n} of ${v.total} validation judgements in`}));
 
@@ -313,7 +326,7 @@
 
     $("cand-count").textContent = `(${sm.candidates.length}, highest μ first)`;
     $("cand-head").innerHTML = "<tr><th class=num>#</th>" + names.map((n) => `<th class=num>${n.replace("w_", "")}</th>`).join("") +
-      "<th class=num>μ ± σ</th><th class=num title='votes on pairs with this w (rendered pairs not yet voted on in brackets)'>judged</th></tr>";
+      "<th class='num greek'>μ ± σ</th><th class=num title='votes on pairs with this w (rendered pairs not yet voted on in brackets)'>judged</th></tr>";
     $("cand-body").innerHTML = sm.candidates.map((c, j) => `<tr${isBest(c.w) ? ' style="background:#fef2f2"' : ""}><td class=num>${j + 1}</td>` +
       c.w.map((x) => `<td class=num>${x.toFixed(2)}</td>`).join("") +
       `<td class=num>${c.mu.toFixed(3)} ± ${c.sigma.toFixed(3)}</td><td class=num>${c.times_judged}${c.times_queried > c.times_judged ? ` (+${c.times_queried - c.times_judged})` : ""}</td></tr>`).join("");
@@ -326,10 +339,12 @@
     const last = Math.max(st.iteration, st.prepared);
     const opts = [];
     for (let k = 1; k <= Math.min(last, st.iterations); k++) opts.push([k, `iteration ${k}`]);
-    if (st.state === "validating" || st.state === "done") opts.push([st.iterations + 1, "validation"]);
+    // a study with validation 0 ends without a validation round: there is none to list
+    const validated = (st.state === "validating" || st.state === "done") && st.settings.validation_per_participant > 0;
+    if (validated) opts.push([st.iterations + 1, "validation"]);
     if (!opts.length) { sel.innerHTML = ""; $("queries").innerHTML = ""; $("q-empty").textContent = "No pairs rendered yet."; return; }
     if (S.qIter === null || !opts.some(([k]) => k === S.qIter)) {
-      S.qIter = st.state === "validating" || st.state === "done" ? st.iterations + 1 : Math.max(1, Math.min(st.iteration || 1, last));
+      S.qIter = validated ? st.iterations + 1 : Math.max(1, Math.min(st.iteration || 1, last));
     }
     sel.innerHTML = opts.map(([k, t]) => `<option value="${k}" ${k === S.qIter ? "selected" : ""}>${t}</option>`).join("");
     let data;

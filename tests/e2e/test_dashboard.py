@@ -71,6 +71,7 @@ def test_dashboard_creates_starts_and_shows_progress(browser, e2e_server, artifa
     expect(page.locator("#btn-iteration")).to_have_text("Start iteration 2", timeout=20_000)
     expect(page.locator("#results")).to_be_visible(timeout=20_000)
     expect(page.locator("#w-best")).to_contain_text("w_maxV")
+    expect(page.locator("#w-best-when")).to_have_text("so far, after iteration 1; final after iteration 2")
     expect(page.locator("#charts-params svg")).to_have_count(7)
     expect(page.locator("#s-job")).to_contain_text("Done")
     page.screenshot(path=str(artifacts / "dashboard-3-trained.png"), full_page=True)
@@ -129,5 +130,46 @@ def test_a_failed_job_is_retried_from_the_dashboard(browser, tmp_path, artifacts
         expect(page.locator("#s-job")).to_contain_text("Done")
         expect(page.locator("#s-job-trace")).to_be_hidden()
         ctx.close()
+    finally:
+        srv.stop()
+
+
+def test_a_study_without_validation_and_a_link_to_no_study(browser, tmp_path):
+    """A finished study with validation 0 lists its iterations, not a validation round it never
+    had (before: the dashboard asked for it, got a 404 and showed "Not rendered yet."); a link
+    to an unknown study says so instead of showing an empty study with live buttons."""
+    from playwright.sync_api import expect
+
+    srv = ViewerServer(tmp_path).start()
+    try:
+        made = create_study(srv.url, ["ann", "ben"], iterations=1, pairs_per_participant=1,
+                            validation_per_participant=0, auto_advance=True, optimizer=E2E_OPTIMIZER)
+        sid = made["id"]
+        run_bots(srv.url, [p["token"] for p in made["participants"]], "cafe", study=sid, echo=lambda s: None)
+        wait_for(srv.url, sid, lambda s: s["state"] == "done")
+        ctx = browser.new_context(viewport={"width": 1440, "height": 900})
+        page = ctx.new_page()
+        api_errors = []
+        ctx.on("response", lambda r: api_errors.append(f"{r.status} {r.url}") if r.status >= 400 else None)
+        page.goto(f"{srv.url}/dashboard?study={sid + 998}")
+        page.fill("#token", ADMIN)
+        page.click("#login-form button")
+        expect(page.locator("#empty")).to_have_text(f"There is no study #{sid + 998}. Select a study on the left, or create one.")
+        expect(page.locator("#study")).to_be_hidden()
+        assert "study=" not in page.url
+
+        page.goto(f"{srv.url}/dashboard?study={sid}")  # logged in: the token is in this browser
+        expect(page.locator("#s-state")).to_have_text("done", timeout=20_000)
+        expect(page.locator("#s-round")).to_have_text("1 iteration")
+        expect(page.locator("#q-iter option")).to_have_text(["iteration 1"])
+        expect(page.locator("#queries tr")).to_have_count(2)
+        expect(page.locator("#q-empty")).to_contain_text("2 of 2 pairs answered")
+        expect(page.locator("#chart-validation")).to_have_text(
+            "This study has no validation (validation judgements per participant: 0).")
+        expect(page.locator("#w-best-when")).to_have_text("")  # final: the study's own w_best
+        mu = page.locator("#cand-head th", has_text="μ ± σ")
+        assert mu.evaluate("e => getComputedStyle(e).textTransform") == "none"  # not "Μ ± Σ"
+        ctx.close()
+        assert api_errors == []
     finally:
         srv.stop()
