@@ -40,11 +40,11 @@ def serve(
     from server.services import create_study
 
     settings = _settings(host=host, port=port)
-    busy = _port_taken(settings.host, settings.port)
-    if busy:
+    taken = _port_taken(settings.host, settings.port)
+    if taken:
         # Before migrations and the viewer: uvicorn would find out only after both had started.
-        typer.echo(f"prefnav serve: cannot listen on {settings.host}:{settings.port} ({busy}); "
-                   "choose another with --port or PREFNAV_PORT", err=True)
+        typer.echo(f"prefnav serve: cannot listen on {settings.host}:{settings.port} ({taken[0]}); "
+                   f"choose another with {taken[1]}", err=True)
         raise typer.Exit(2)
     try:
         app_ = create_app(settings)
@@ -75,22 +75,30 @@ def serve(
     uvicorn.run(app_, host=settings.host, port=settings.port, log_level="info")
 
 
-def _port_taken(host: str, port: int) -> str | None:
-    """Why ``host:port`` cannot be listened on (in use, an unknown host), or None if it can."""
+def _port_taken(host: str, port: int) -> tuple[str, str] | None:
+    """``(why, option)`` if ``host:port`` cannot be listened on, else None: every address the host
+    resolves to is tried as uvicorn's server binds it (SO_REUSEADDR, IPv6 sockets IPv6-only)."""
     import socket
 
     try:
-        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+        infos = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
     except socket.gaierror as exc:
-        return f"host {host!r}: {exc.strerror}"
-    family, kind, proto, _, addr = infos[0]
-    with socket.socket(family, kind, proto) as sock:
-        # as uvicorn binds: SO_REUSEADDR, so a port left in TIME_WAIT by a stopped server is free
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        return f"host {host!r}: {exc.strerror}", "--host or PREFNAV_HOST"
+    for family, kind, proto, _, addr in infos:
         try:
-            sock.bind(addr)
-        except OSError as exc:
-            return "the port is in use" if exc.errno == errno.EADDRINUSE else exc.strerror or str(exc)
+            sock = socket.socket(family, kind, proto)
+        except OSError:  # an address family this kernel lacks (IPv6 off): skipped, as asyncio does
+            continue
+        with sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a port in TIME_WAIT is free
+            if family == socket.AF_INET6:
+                sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+            try:
+                sock.bind(addr)
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    return "the port is in use", "--port or PREFNAV_PORT"
+                return exc.strerror or str(exc), "--host/--port or PREFNAV_HOST/PREFNAV_PORT"
     return None
 
 

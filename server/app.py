@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import gc
+import json
 import logging
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -34,13 +35,18 @@ MAX_ECHOED_INPUT = 200
 
 def readable_errors(errors) -> list:
     """FastAPI's 422 ``detail`` list, for people: pydantic's "Value error, " prefix on our own
-    validators' messages is dropped and a long input is cut (``loc``, ``type`` stay as they are)."""
+    validators' messages is dropped and a long input is cut (``loc``, ``type`` stay as they are):
+    a string to its first characters, anything else (a whole body, a list) to a note of its size."""
     out = []
     for e in jsonable_encoder(errors):
         e = dict(e)
         e["msg"] = e.get("msg", "").removeprefix("Value error, ")
-        if isinstance(e.get("input"), str) and len(e["input"]) > MAX_ECHOED_INPUT:
-            e["input"] = e["input"][:MAX_ECHOED_INPUT] + f"... ({len(e['input'])} characters)"
+        value = e.get("input")
+        if isinstance(value, str):
+            if len(value) > MAX_ECHOED_INPUT:
+                e["input"] = value[:MAX_ECHOED_INPUT] + f"... ({len(value)} characters)"
+        elif value is not None and len(size := json.dumps(value)) > MAX_ECHOED_INPUT:
+            e["input"] = f"({type(value).__name__} of {len(size)} characters as JSON, not repeated)"
         out.append(e)
     return out
 

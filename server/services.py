@@ -165,8 +165,9 @@ def start_validation(session: Session, study_id: int) -> Study:
     if failed := _failed_note(session, study):
         raise _conflict(study, failed)
     if study.state in ("validating", "done"):
-        ran = "is under way" if study.state == "validating" else (
-            "has run" if int(study.settings["validation_per_participant"]) > 0 else "is not part of it (validation 0)")
+        if int(study.settings["validation_per_participant"]) < 1:
+            raise _conflict(study, f"the study is {study.state}: it has no validation (validation_per_participant 0)")
+        ran = "is under way" if study.state == "validating" else "has run"
         raise _conflict(study, f"the study is {study.state}: its validation {ran}")
     if study.state != "ready" or study.iteration < total or study.w_best is None:
         raise _conflict(study, f"validation starts after all {total} iterations are trained")

@@ -103,6 +103,7 @@
     }
     S.selected = id; S.summaryKey = null; S.queriesKey = null; S.qIter = null;
     history.replaceState(null, "", "?study=" + id);
+    $("empty").textContent = "Select a study on the left, or create one.";
     $("empty").hidden = true; $("study").hidden = false;
     renderList();
     renderStudy(st);

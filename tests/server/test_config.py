@@ -75,3 +75,19 @@ def test_serve_refuses_a_port_it_cannot_listen_on_before_making_anything(tmp_pat
     assert result.exit_code == 2, result.output
     assert f"cannot listen on 127.0.0.1:{port} (the port is in use)" in " ".join(result.output.split())
     assert not (tmp_path / "data").exists()  # no database was made or migrated
+
+
+def test_the_port_check_binds_as_uvicorn_does():
+    """IPv6 sockets are IPv6-only, as asyncio's server makes them: "::" is free while only IPv4
+    listens on the port (before, a dual-stack test bind called it in use)."""
+    import socket
+
+    from prefnav_cli.server_cmds import _port_taken
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        assert _port_taken("127.0.0.1", port) == ("the port is in use", "--port or PREFNAV_PORT")
+        assert _port_taken("::", port) is None
+    assert _port_taken("127.0.0.1", port) is None  # closed: free again

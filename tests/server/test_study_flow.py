@@ -139,3 +139,10 @@ def test_the_largest_study_seed_renders_and_is_stored(server, admin):
     queries = httpx.get(f"{server.url}/api/studies/{sid}/iterations/1", headers=admin).json()["queries"]
     seeds = [q["env_seed"] for q in queries]
     assert min(seeds) > 2**31 and len(set(seeds)) == len(seeds), seeds
+
+
+def test_a_round_beyond_the_study_is_not_found_with_the_reason(server, admin):
+    sid = create_study(server.url, ["ann", "bob"], iterations=1, pairs_per_participant=1,
+                       validation_per_participant=0)["id"]
+    r = httpx.get(f"{server.url}/api/studies/{sid}/iterations/2", headers=admin)
+    assert r.status_code == 404 and r.json()["detail"] == f"study {sid} has 1 iteration and no validation", r.text

@@ -200,7 +200,7 @@ def test_a_study_without_validation_is_done_after_its_last_iteration(db):
         nxt = svc.next_for(r, r.get(Participant, me.id))
     assert (st["state"], st["next_action"]) == ("done", "none") and st["w_best"] is not None
     assert nxt["status"] == "done"
-    with db.session() as s, pytest.raises(svc.Conflict, match=r"^the study is done: its validation is not part of it \(validation 0\)$"):
+    with db.session() as s, pytest.raises(svc.Conflict, match=r"^the study is done: it has no validation \(validation_per_participant 0\)$"):
         svc.start_validation(s, study_id)
 
     # A study trained before this rule sits at ready, offered a validation: starting it ends it.
