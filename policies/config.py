@@ -16,6 +16,22 @@ class NetConfig:
     head_hidden: int = 128  #: FC after the GRU
 
 
+#: Ranges of the settable numbers (``--set``): counts and sizes are at least 1 (0 divided by zero
+#: or trained on NaN losses), rates and weights above 0, the few that may be 0 listed here.
+_RANGES = {"warmup_steps": (0, float("inf")), "burn_in": (0, float("inf")), "min_alpha": (0, float("inf")),
+           "gamma": (0, 1), "tau": (0, 1), "actor_average": (0, 0.999999), "target_entropy": (-float("inf"), float("inf")),
+           "parallel_collection": (0, 1), "keep_snapshots": (0, 1)}
+#: Keys whose lower end is excluded (a rate of exactly 0 learns nothing).
+_OPEN_LOW = {"gamma", "tau", "lr_actor", "lr_critic", "lr_alpha", "init_alpha", "updates_per_step", "grad_clip",
+             "checkpoint_minutes"}
+
+
+def _bounds(key: str) -> tuple[float, float]:
+    if key in _RANGES:
+        return _RANGES[key]
+    return (0, float("inf")) if key in _OPEN_LOW else (1, float("inf"))
+
+
 @dataclass
 class TrainConfig:
     """SAC with recurrent replay on the batched simulator (SPEC §5)."""
@@ -96,6 +112,10 @@ class TrainConfig:
                         raise ValueError
             except ValueError:
                 raise ValueError(f"{key}: {text!r} is not a valid {kind.__name__}") from None
+            low, high = _bounds(key)
+            if not (low < value if key in _OPEN_LOW else low <= value) or value > high:
+                rng = f"{'>' if key in _OPEN_LOW else '>='} {low}" + (f" and <= {high}" if high != float("inf") else "")
+                raise ValueError(f"{key}: {text!r} is out of range (must be {rng})")
             table[name] = value
         return TrainConfig.from_dict(d)
 

@@ -95,7 +95,10 @@ def load_policy(path: str | Path | None = None) -> Policy:
     try:
         d = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is a load error
-        raise PolicyLoadError(f"cannot read policy checkpoint {path}: {exc}") from None
+        # torch's own text ("KeyError: 101", or lines of advice to load with weights_only=False,
+        # unsafe for a file that is not ours) helps nobody holding a file that is no checkpoint
+        raise PolicyLoadError(f"{path} is not a prefnav policy checkpoint (torch cannot read it: "
+                              f"{type(exc).__name__})") from None
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         raise PolicyLoadError(f"{path} is not a prefnav policy checkpoint")
     if d.get("version") != VERSION:

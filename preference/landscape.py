@@ -25,6 +25,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -330,7 +331,9 @@ def landscape_markdown(summary: dict) -> str:
     lines = [
         "# Oracle metrics over the parameter box (context of Fig. 5)",
         "",
-        f"Controller: {ctrl.get('kind')} ({ctrl.get('checkpoint', '')} sha256 {str(ctrl.get('sha256', ''))[:12]}). "
+        f"Controller: {ctrl.get('kind')}"
+        + (f" ({ctrl['checkpoint']} sha256 {str(ctrl.get('sha256', ''))[:12]}). " if ctrl.get("checkpoint") else ". ")
+        +
         f"{cfg['samples']} w drawn uniformly from Table I's box (seed {cfg['seed']}) and the 9 Table II "
         f"baselines, each rendered on the {cfg['eval_seeds']} fresh evaluation seeds of oracle trial "
         f"{cfg['trial']} ({cfg['n_agents']} agents, {cfg['steps']} steps); a w's metric is its mean over them.",
@@ -426,11 +429,16 @@ def landscape_figure(summary: dict, out_dir, path) -> None:
     for ax in axes.ravel():
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)
-    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(len(handles), 5),
-               fontsize=8, frameon=False)
-    fig.suptitle(f"Oracle metrics of uniform w, the baselines (ticks) and each method's final top-1 "
-                 f"(controller: {summary['controller'].get('kind')})", fontsize=10)
-    fig.tight_layout(rect=(0, 0.06, 1, 0.96))
+    # one environment makes a narrow figure: fewer legend columns, a wrapped title, and the
+    # room both need reserved in inches (a fixed fraction cut them off at the sides)
+    width, height = fig.get_size_inches()
+    ncol = min(len(handles), max(2, 2 * len(envs)))
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=ncol, fontsize=8, frameon=False)
+    title = textwrap.fill(f"Oracle metrics of uniform w, the baselines (ticks) and each method's final top-1 "
+                          f"(controller: {summary['controller'].get('kind')})", width=int(width * 11))
+    fig.suptitle(title, fontsize=10)
+    legend_rows = -(-len(handles) // ncol)
+    fig.tight_layout(rect=(0, (0.1 + 0.2 * legend_rows) / height, 1, 1 - (0.1 + 0.2 * title.count("\n") + 0.2) / height))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

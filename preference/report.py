@@ -277,11 +277,15 @@ def figure(results: dict, path) -> None:
     for ax in axes.ravel():
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)
-    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(len(handles), max(2, len(envs) + 1)),
-               fontsize=8, frameon=False)
+    ncol = min(len(handles), max(2, len(envs) + 1))
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=ncol, fontsize=8, frameon=False)
     ctrl = results["controller"].get("kind", "")
     fig.suptitle(f"Oracle preference experiment (controller: {ctrl})", fontsize=11)
-    fig.tight_layout(rect=(0, 0.1 if len(metrics) == 1 else 0.05, 1, 0.97))
+    # the legend's rows below the x labels, reserved in inches: a fixed fraction of a one-panel
+    # figure's height drew the legend over "queries"
+    height = fig.get_size_inches()[1]
+    legend_rows = -(-len(handles) // max(ncol, 1))
+    fig.tight_layout(rect=(0, (0.1 + 0.2 * legend_rows) / height, 1, 0.97))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -7,12 +7,14 @@ from typing import Optional
 
 import typer
 
+from prefnav_cli.out_paths import out_dir, out_file
+
 app = typer.Typer()
 
 
 @app.command()
 def train(
-    out: Path = typer.Option(..., "--out", help="Run directory: checkpoints, metrics.csv, learning_curve.png."),
+    out: Path = typer.Option(..., "--out", callback=out_dir, help="Run directory: checkpoints, metrics.csv, learning_curve.png."),
     minutes: float = typer.Option(60.0, "--minutes", min=0.05, help="Wall-clock minutes to train in this run."),
     fixed: Optional[str] = typer.Option(None, "--fixed", help="Train a fixed-w policy at this Table II baseline (e.g. mid_mid)."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/train_state.pt."),
@@ -70,7 +72,7 @@ def train(
 
 @app.command()
 def evaluate(
-    out: Path = typer.Option(..., "--out", help="Directory for evaluation.md/json, table3.csv, adaptation.csv, speed_sweep.csv, alone.csv, evaluation.png, speed_sweep.png (and fixed_w.csv with --fixed)."),
+    out: Path = typer.Option(..., "--out", callback=out_dir, help="Directory for evaluation.md/json, table3.csv, adaptation.csv, speed_sweep.csv, alone.csv, evaluation.png, speed_sweep.png (and fixed_w.csv with --fixed)."),
     policy: Optional[Path] = typer.Option(None, "--policy", help="Policy checkpoint (default: the shipped policies/checkpoints/adaptable.pt)."),
     fixed: Optional[list[Path]] = typer.Option(None, "--fixed", help="A fixed-w policy checkpoint (prefnav train --fixed), "
                                                "compared with the adaptable one at its w; repeatable."),
@@ -137,12 +139,32 @@ def _echo_criteria(rows: list[dict], out: Path) -> None:
                + (f"; missed: {'; '.join(missed)}" if missed else "") + f" (details in {out / 'evaluation.md'})")
 
 
+def _score_cache(path: Optional[Path]) -> Optional[Path]:
+    """An existing ``--scores`` file must be a score cache: new rows are appended to it, and
+    appending to some other file (a checkpoint, say) would spoil it."""
+    if path is None or not path.is_file() or path.stat().st_size == 0:
+        return path
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError:
+        lines = []
+    for line in lines:
+        try:
+            row = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(row, dict) and "sha256" in row:
+            return path
+    raise typer.BadParameter(f"{path} is not a score cache (no JSON line with a sha256); "
+                             "give a new file or one an earlier `prefnav select --scores` wrote")
+
+
 @app.command("select")
 def select_checkpoint(
     checkpoints: list[Path] = typer.Argument(..., help="Policy checkpoints (snapshots of one run)."),
-    out: Path = typer.Option(..., "--out", help="Where to copy the best one (e.g. policies/checkpoints/adaptable.pt)."),
+    out: Path = typer.Option(..., "--out", callback=out_file((".pt",)), help="Where to copy the best one (e.g. policies/checkpoints/adaptable.pt)."),
     jobs: int = typer.Option(1, "--jobs", min=1, help="Processes scoring checkpoints in parallel."),
-    scores: Path = typer.Option(None, "--scores", help="JSON-lines cache of scores by checkpoint SHA-256: "
+    scores: Path = typer.Option(None, "--scores", callback=_score_cache, dir_okay=False, help="JSON-lines cache of scores by checkpoint SHA-256: "
                                 "only checkpoints not in it are scored, and new scores are appended."),
     max_collisions: float = typer.Option(None, "--max-collisions", min=0.0,
                                          help="Checkpoints colliding more often (per agent per 500 steps, "

@@ -4,11 +4,14 @@ Bad options are reported as :class:`typer.BadParameter` naming the option (exit 
 """
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+
+from prefnav_cli.out_paths import out_dir
 
 app = typer.Typer(add_completion=False)
 
@@ -76,9 +79,28 @@ def pick_controller(kind: Optional[str], policy: Optional[Path]):
     return pol, controller_identity(pol, path, file_sha256(path)), f"controller: policy {path} ({reason})"
 
 
+_FOLDER_KINDS = {"prefnav-oracle-run": "an oracle experiment (prefnav oracle)",
+                 "prefnav-oracle-landscape": "a landscape (prefnav landscape)"}
+
+
+def _check_folder_kind(out: Path, wanted: str) -> None:
+    """Refuse an ``--out`` whose run.json is of the other command (or no run.json of ours), before
+    anything is read or written there: the two commands' folders hold different files."""
+    run_file = out / "run.json"
+    if not run_file.is_file():
+        return
+    try:
+        kind = json.loads(run_file.read_text()).get("format")
+    except (OSError, ValueError, AttributeError):
+        kind = None
+    if kind != wanted:
+        what = _FOLDER_KINDS.get(kind, "no run.json of prefnav oracle or landscape")
+        raise typer.BadParameter(f"{out} holds {what}, not {_FOLDER_KINDS[wanted]}", param_hint="'--out'")
+
+
 @app.command()
 def oracle(
-    out: Annotated[Path, typer.Option("--out", help="Directory for cells/, results.json, table.md, figure.png.")],
+    out: Annotated[Path, typer.Option("--out", callback=out_dir, help="Directory for cells/, results.json, table.md, figure.png.")],
     metric: Annotated[str, typer.Option("--metric", callback=_metric_cb,
                                         help="waypointDist, social, mixed (comma list) or all.")] = "all",
     env: Annotated[str, typer.Option("--env", callback=_env_cb,
@@ -99,7 +121,7 @@ def oracle(
     n_update: Annotated[int, typer.Option("--n-update", min=1, help="Algorithm 2's N_update.")] = 10_000,
     n_sample: Annotated[int, typer.Option("--n-sample", min=2, help="Algorithm 2's N_sample.")] = 3_500,
     n_forward: Annotated[int, typer.Option("--n-forward", min=1, help="Algorithm 2's N_forward.")] = 50,
-    agents: Annotated[int, typer.Option("--agents", min=1, help="Agents per environment (SPEC §8: 5).")] = 5,
+    agents: Annotated[int, typer.Option("--agents", min=1, max=20, help="Agents per environment (SPEC §8: 5; every evaluation layout holds 20).")] = 5,
     steps: Annotated[int, typer.Option("--steps", min=1, help="Steps per trajectory (SPEC §8: 500).")] = 500,
     eval_seeds: Annotated[int, typer.Option("--eval-seeds", min=1,
                                             help="Fresh env seeds each evaluated w is scored on.")] = 3,
@@ -117,6 +139,9 @@ def oracle(
     from preference.report import write_report
     from preference.search import botorch_available
 
+    from preference.experiment import RUN_FORMAT
+
+    _check_folder_kind(out, RUN_FORMAT)
     if report_only:
         if not (out / "run.json").is_file():
             raise typer.BadParameter(f"no experiment in {out} (no run.json)", param_hint="'--out'")
@@ -180,7 +205,7 @@ def oracle(
 
 @app.command()
 def landscape(
-    out: Annotated[Path, typer.Option("--out", help="Directory for <env>.npz, landscape.json/.md/.png.")],
+    out: Annotated[Path, typer.Option("--out", callback=out_dir, help="Directory for <env>.npz, landscape.json/.md/.png.")],
     env: Annotated[str, typer.Option("--env", callback=_env_cb,
                                      help="structured, unstructured, mixed (comma list) or all.")] = "all",
     samples: Annotated[int, typer.Option("--samples", min=1, help="Uniform w per environment.")] = 2000,
@@ -195,7 +220,7 @@ def landscape(
         help="policy or scripted; default: policy when the checkpoint exists, else scripted.")] = None,
     policy: Annotated[Optional[Path], typer.Option(
         "--policy", help="Policy checkpoint (default: policies/checkpoints/adaptable.pt).")] = None,
-    agents: Annotated[int, typer.Option("--agents", min=1, help="Agents per environment (SPEC §8: 5).")] = 5,
+    agents: Annotated[int, typer.Option("--agents", min=1, max=20, help="Agents per environment (SPEC §8: 5; every evaluation layout holds 20).")] = 5,
     steps: Annotated[int, typer.Option("--steps", min=1, help="Steps per trajectory (SPEC §8: 500).")] = 500,
     threads: Annotated[int, typer.Option("--threads", min=1, help="torch threads.")] = 1,
     report_only: Annotated[bool, typer.Option("--report-only",
@@ -206,6 +231,9 @@ def landscape(
     from preference.landscape import (LandscapeConfig, pending_trajectories, run_landscape,
                                       write_landscape_report)
 
+    from preference.landscape import LANDSCAPE_FORMAT
+
+    _check_folder_kind(out, LANDSCAPE_FORMAT)
     if report_only:
         if not (out / "run.json").is_file():
             raise typer.BadParameter(f"no landscape in {out} (no run.json)", param_hint="'--out'")

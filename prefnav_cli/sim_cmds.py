@@ -13,6 +13,7 @@ from typing import Annotated, Optional
 import numpy as np
 import typer
 
+from prefnav_cli.out_paths import IMAGE_SUFFIXES, out_file
 from sim import params as P
 from sim.errors import LayoutError, ParamsError, TrajectoryFormatError
 from sim.layout import LAYOUT_NAMES, make_layout
@@ -70,8 +71,8 @@ def example_path(compiled, rng: np.random.Generator) -> np.ndarray:
 @app.command()
 def show(
     layout: Annotated[str, typer.Argument(help=f"Layout name: {', '.join(LAYOUT_NAMES)}.")],
-    out: Annotated[Path, typer.Option("--out", help="PNG file to write.")],
-    seed: Annotated[int, typer.Option("--seed", help="Layout seed (maze and room vary with it; "
+    out: Annotated[Path, typer.Option("--out", callback=out_file(IMAGE_SUFFIXES), help="Image file to write (.png, .pdf, .svg, .jpg).")],
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Layout seed (maze and room vary with it; "
                                       "it also picks the example path).")] = 0,
 ) -> None:
     """Draw a layout top-down with its spawn/path area, goals and an example path."""
@@ -89,13 +90,13 @@ def show(
 
 @app.command()
 def rollout(
-    out: Annotated[Path, typer.Option("--out", help="Trajectory file to write (.npz).")],
+    out: Annotated[Path, typer.Option("--out", callback=out_file((".npz",)), help="Trajectory file to write (.npz).")],
     layout: Annotated[str, typer.Option("--layout", callback=_layout_callback,
                                         help=f"Layout: {', '.join(LAYOUT_NAMES)}.")] = "cafe",
-    layout_seed: Annotated[int, typer.Option("--layout-seed", help="Layout seed (maze, room).")] = 0,
+    layout_seed: Annotated[int, typer.Option("--layout-seed", min=0, help="Layout seed (maze, room).")] = 0,
     agents: Annotated[int, typer.Option("--agents", min=1, help="Agents in the environment.")] = 10,
     steps: Annotated[int, typer.Option("--steps", min=1, help="Steps of 0.15 s to record.")] = 500,
-    seed: Annotated[int, typer.Option("--seed", help="Environment seed: starts, goals, noise.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Environment seed: starts, goals, noise.")] = 0,
     params: Annotated[str, typer.Option(
         "--params", callback=_params_callback,
         help="Navigation parameter w: a Table II baseline (min_min ... max_max) or 7 "
@@ -157,7 +158,7 @@ def _controller(policy: Path | None):
 def plot(
     file: Annotated[Path, typer.Argument(help="Trajectory file from `prefnav sim rollout`.",
                                          exists=True, dir_okay=False)],
-    out: Annotated[Path, typer.Option("--out", help="PNG file to write.")],
+    out: Annotated[Path, typer.Option("--out", callback=out_file(IMAGE_SUFFIXES), help="Image file to write (.png, .pdf, .svg, .jpg).")],
 ) -> None:
     """Draw a trajectory over its layout: paths coloured by time, stops and collisions marked."""
     from prefnav_cli.plots import plot_trajectory

@@ -96,8 +96,12 @@ def test_policy_checkpoint_round_trip_and_errors(tmp_path):
     with pytest.raises(PolicyLoadError, match="no policy checkpoint"):
         load_policy(tmp_path / "missing.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(PolicyLoadError, match="cannot read"):
+    with pytest.raises(PolicyLoadError, match=r"junk.pt is not a prefnav policy checkpoint \(torch cannot read it: \w+\)$"):
         load_policy(tmp_path / "junk.pt")
+    (tmp_path / "pickled.pt").write_bytes(__import__("pickle").dumps(object()))  # torch's weights_only advice
+    with pytest.raises(PolicyLoadError) as err:
+        load_policy(tmp_path / "pickled.pt")
+    assert "weights_only" not in str(err.value) and "\n" not in str(err.value)
     torch.save({"format": "something-else"}, tmp_path / "other.pt")
     with pytest.raises(PolicyLoadError, match="not a prefnav policy"):
         load_policy(tmp_path / "other.pt")

@@ -164,3 +164,17 @@ def test_validation_worlds_are_built_once_and_score_as_freshly_built_ones(tmp_pa
 
     monkeypatch.setattr(select_module, "validation_world", lambda n, s: World.build(make_layout(n, s)))
     assert validation_score(policy, steps=40) == shared
+
+
+def test_select_refuses_a_scores_file_that_is_no_score_cache(tmp_path):
+    """Before, any file was taken and score rows were appended to it (a checkpoint, say)."""
+    ckpt = _checkpoint(tmp_path / "p1.pt", 1)
+    before = ckpt.read_bytes()
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not json\n")
+    for wrong in (ckpt, notes):
+        res = CliRunner().invoke(app, ["select", str(ckpt), "--out", str(tmp_path / "best.pt"), "--scores", str(wrong)],
+                                 env={"COLUMNS": "300"})
+        assert res.exit_code == 2 and "--scores" in res.output and "is not a score cache" in res.output, res.output
+    assert ckpt.read_bytes() == before and notes.read_text() == "not json\n"
+    assert not (tmp_path / "best.pt").exists()

@@ -135,12 +135,20 @@ def test_config_overrides_are_typed_and_checked():
         == (0.0, 0.03, 16, False, 32)
     assert isinstance(cfg.target_entropy, float) and isinstance(cfg.batch_sequences, int)
     assert TrainConfig().target_entropy == -2.0  # the default itself is untouched
+    edge = TrainConfig().with_overrides(["burn_in=0", "warmup_steps=0", "actor_average=0", "target_entropy=-5"])
+    assert (edge.burn_in, edge.warmup_steps, edge.actor_average, edge.target_entropy) == (0, 0, 0.0, -5.0)
     for item, message in (("bogus=1", "unknown config key 'bogus'"), ("net=1", "unknown config key 'net'"),
                           ("fixed_params=mid_mid", "unknown config key"), ("net.bogus=3", "unknown config key"),
                           ("layout_growth=5", "layout_growth is set with --layout-growth, not --set"),
                           ("seed=1", "seed is set with --seed"), ("n_envs=4", "n_envs is set with --envs"),
                           ("batch_sequences=1.5", "not a valid int"), ("min_alpha=nan", "not a valid float"),
-                          ("parallel_collection=yes", "not a valid bool"), ("min_alpha", "is not KEY=VALUE")):
+                          ("parallel_collection=yes", "not a valid bool"), ("min_alpha", "is not KEY=VALUE"),
+                          # before, these trained: ZeroDivisionError, torch's "hidden_size must be
+                          # greater than zero", or NaN losses reported as a finished run
+                          ("replay_steps=0", r"replay_steps: '0' is out of range \(must be >= 1\)"),
+                          ("net.gru_hidden=-4", r"net.gru_hidden: '-4' is out of range \(must be >= 1\)"),
+                          ("batch_sequences=0", "out of range"), ("lr_actor=0", r"must be > 0\)"),
+                          ("gamma=1.5", r"must be > 0 and <= 1\)"), ("actor_average=1", "out of range")):
         with pytest.raises(ValueError, match=message):
             TrainConfig().with_overrides([item])
 

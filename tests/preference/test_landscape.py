@@ -77,6 +77,7 @@ def test_landscape_places_baselines_and_a_methods_top1_consistently_with_the_exp
     for name in ("landscape.json", "landscape.md", "landscape.png"):
         assert (out / name).is_file()
     assert "Algorithm 2" in (out / "landscape.md").read_text()
+    assert "Controller: scripted. " in (out / "landscape.md").read_text()  # was "scripted ( sha256 )"
 
     # Finished environments are not rendered again; another configuration is refused.
     before = (out / "structured.npz").stat().st_mtime_ns
