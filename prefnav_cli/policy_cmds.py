@@ -18,7 +18,7 @@ def train(
     minutes: float = typer.Option(60.0, "--minutes", min=0.05, help="Wall-clock minutes to train in this run."),
     fixed: Optional[str] = typer.Option(None, "--fixed", help="Train a fixed-w policy at this Table II baseline (e.g. mid_mid)."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/train_state.pt."),
-    seed: int = typer.Option(0, "--seed"),
+    seed: Optional[int] = typer.Option(None, "--seed", min=0, help="Seed of a new run (default 0); a resumed run keeps its own."),
     n_envs: Optional[int] = typer.Option(None, "--envs", min=1, help="Environments stepped together (default from the config)."),
     layout_growth: Optional[float] = typer.Option(None, "--layout-growth",
                                                   help="Raise the upper ends of the training maze and room sizes by this factor, 1 to 2 "
@@ -40,7 +40,15 @@ def train(
             raise typer.BadParameter(f"{fixed!r} is not a Table II baseline ({', '.join(P.BASELINES)})", param_hint="--fixed")
     if resume and not (out / "train_state.pt").is_file():
         raise typer.BadParameter(f"nothing to resume: {out / 'train_state.pt'} does not exist", param_hint="--resume")
-    cfg = TrainConfig(seed=seed, fixed_params=fixed)
+    if resume and (out / "config.json").is_file():
+        # before, these were ignored without a word: --resume --fixed mid_mid went on training
+        # the adaptable policy
+        saved = json.loads((out / "config.json").read_text())
+        for value, key, flag in ((fixed, "fixed_params", "--fixed"), (seed, "seed", "--seed"), (n_envs, "n_envs", "--envs")):
+            if value is not None and saved.get(key) != value:
+                raise typer.BadParameter(f"a resumed run keeps its own {key} ({saved.get(key)!r}); "
+                                         f"leave {flag} out or give {saved.get(key)!r}", param_hint=flag)
+    cfg = TrainConfig(seed=0 if seed is None else seed, fixed_params=fixed)
     if overrides:
         if resume:
             raise typer.BadParameter("a resumed run keeps the config it started with", param_hint="--set")

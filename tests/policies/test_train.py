@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import json
 
 import numpy as np
 import pytest
@@ -167,3 +168,11 @@ def test_cli_set_refuses_bad_items_and_resumed_runs_before_training(tmp_path):
         res = CliRunner().invoke(app, ["train", "--out", str(out), *args], env={"COLUMNS": "250"})
         assert res.exit_code == 2 and "--set" in res.output and message in res.output, (args, res.output)
     assert sorted(p.name for p in out.iterdir()) == ["train_state.pt"]
+    # options a resumed run keeps from its config: a different one is refused, not ignored
+    # (before, --resume --fixed mid_mid went on training the adaptable policy without a word)
+    (out / "config.json").write_text(json.dumps(TrainConfig().to_dict()))
+    for args, message in ((["--fixed", "mid_mid"], "keeps its own fixed_params (None)"),
+                          (["--seed", "3"], "keeps its own seed (0)"), (["--envs", "4"], "keeps its own n_envs (16)")):
+        res = CliRunner().invoke(app, ["train", "--out", str(out), "--resume", *args], env={"COLUMNS": "250"})
+        assert res.exit_code == 2 and args[0] in res.output and message in res.output, (args, res.output)
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "train_state.pt"]
