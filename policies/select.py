@@ -78,21 +78,26 @@ def _score(path: Path) -> dict:
 _ROW_FIELDS = ("sha256", "score", "collisions_per_agent")
 
 
-def _parse_scores(text: str, at: str, simulator: str) -> dict[str, dict]:
-    """Cached rows by SHA-256, of those scored at ``at`` on ``simulator`` (a row without
-    ``scored_at`` was scored at the baselines; one without ``simulator`` predates the key).
-    A line that is not a complete row (say, the last one of a process killed while writing)
-    is ignored, so its checkpoint is scored again."""
-    known = {}
+def json_objects(text: str):
+    """The JSON objects of a JSON-lines text, one per line; other lines (a torn last line, say)
+    are skipped."""
     for line in text.splitlines():
         try:
             row = json.loads(line)
         except ValueError:
             continue
-        if (isinstance(row, dict) and all(k in row for k in _ROW_FIELDS)
-                and row.get("scored_at", AT_BASELINES) == at and row.get("simulator") == simulator):
-            known[row["sha256"]] = row
-    return known
+        if isinstance(row, dict):
+            yield row
+
+
+def _parse_scores(text: str, at: str, simulator: str) -> dict[str, dict]:
+    """Cached rows by SHA-256, of those scored at ``at`` on ``simulator`` (a row without
+    ``scored_at`` was scored at the baselines; one without ``simulator`` predates the key).
+    A line that is not a complete row (say, the last one of a process killed while writing)
+    is ignored, so its checkpoint is scored again."""
+    return {row["sha256"]: row for row in json_objects(text)
+            if all(k in row for k in _ROW_FIELDS)
+            and row.get("scored_at", AT_BASELINES) == at and row.get("simulator") == simulator}
 
 
 #: A checkpoint that collides more than this per agent per 500 steps on the validation layouts

@@ -40,10 +40,10 @@ def train(
             raise typer.BadParameter(f"{fixed!r} is not a Table II baseline ({', '.join(P.BASELINES)})", param_hint="--fixed")
     if resume and not (out / "train_state.pt").is_file():
         raise typer.BadParameter(f"nothing to resume: {out / 'train_state.pt'} does not exist", param_hint="--resume")
-    if resume and (out / "config.json").is_file():
+    saved = json.loads((out / "config.json").read_text()) if resume and (out / "config.json").is_file() else None
+    if saved is not None:
         # before, these were ignored without a word: --resume --fixed mid_mid went on training
         # the adaptable policy
-        saved = json.loads((out / "config.json").read_text())
         for value, key, flag in ((fixed, "fixed_params", "--fixed"), (seed, "seed", "--seed"), (n_envs, "n_envs", "--envs")):
             if value is not None and saved.get(key) != value:
                 raise typer.BadParameter(f"a resumed run keeps its own {key} ({saved.get(key)!r}); "
@@ -65,10 +65,9 @@ def train(
             raise typer.BadParameter(f"must be a number from 1 to {MAX_GROWTH:g}, got {layout_growth}",
                                      param_hint="--layout-growth") from None
         if resume:
-            saved = json.loads((out / "config.json").read_text()).get("layout_growth", 1.0) \
-                if (out / "config.json").is_file() else None
-            if saved != layout_growth:
-                raise typer.BadParameter(f"a resumed run keeps the layouts it started with (growth {saved})",
+            growth = saved.get("layout_growth", 1.0) if saved is not None else None
+            if growth != layout_growth:
+                raise typer.BadParameter(f"a resumed run keeps the layouts it started with (growth {growth})",
                                          param_hint="--layout-growth")
         cfg.layout_growth = layout_growth
     try:
@@ -150,19 +149,16 @@ def _echo_criteria(rows: list[dict], out: Path) -> None:
 def _score_cache(path: Optional[Path]) -> Optional[Path]:
     """An existing ``--scores`` file must be a score cache: new rows are appended to it, and
     appending to some other file (a checkpoint, say) would spoil it."""
+    from policies.select import json_objects
+
     if path is None or not path.is_file() or path.stat().st_size == 0:
         return path
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
+        text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError:
-        lines = []
-    for line in lines:
-        try:
-            row = json.loads(line)
-        except ValueError:
-            continue
-        if isinstance(row, dict) and "sha256" in row:
-            return path
+        text = ""
+    if any("sha256" in row for row in json_objects(text)):
+        return path
     raise typer.BadParameter(f"{path} is not a score cache (no JSON line with a sha256); "
                              "give a new file or one an earlier `prefnav select --scores` wrote")
 

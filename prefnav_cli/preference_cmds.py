@@ -134,12 +134,10 @@ def oracle(
                                               help="Only rebuild results.json/table.md/figure.png from OUT/cells.")] = False,
 ) -> None:
     """Run Algorithm 2 (and the comparisons) against the SPEC §8 metric oracle; resumable."""
-    from preference.experiment import (ExperimentConfig, ExperimentMismatch, check_run, pending,
+    from preference.experiment import (RUN_FORMAT, ExperimentConfig, ExperimentMismatch, check_run, pending,
                                        run_experiment)
     from preference.report import write_report
     from preference.search import botorch_available
-
-    from preference.experiment import RUN_FORMAT
 
     _check_folder_kind(out, RUN_FORMAT)
     if report_only:
@@ -228,10 +226,8 @@ def landscape(
 ) -> None:
     """Spread of the oracle metrics over uniform w, with the baselines and each method's top-1 placed in it."""
     from preference.experiment import ExperimentMismatch
-    from preference.landscape import (LandscapeConfig, pending_trajectories, run_landscape,
+    from preference.landscape import (LANDSCAPE_FORMAT, LandscapeConfig, pending_trajectories, run_landscape,
                                       write_landscape_report)
-
-    from preference.landscape import LANDSCAPE_FORMAT
 
     _check_folder_kind(out, LANDSCAPE_FORMAT)
     if report_only:

@@ -111,7 +111,7 @@ def start_iteration(study_id: StudyId, session: SessionDep, _: AdminDep):
 def get_iteration(study_id: StudyId, k: IterNo, session: ReadSessionDep, _: AdminDep) -> dict:
     study = svc.get_study(session, study_id)
     total = study.settings["iterations"]
-    validates = int(study.settings.get("validation_per_participant", 1)) > 0
+    validates = svc.has_validation(study)
     if k > total + validates:  # never: not a round that is still to come
         raise HTTPException(404, f"study {study_id} has {total} iteration{'' if total == 1 else 's'}" + (
             f"; k = {total + 1} is its validation" if validates else " and no validation"))

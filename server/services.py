@@ -159,19 +159,24 @@ def retry_job(session: Session, study_id: int) -> Study:
     return study
 
 
+def has_validation(study: Study) -> bool:
+    """Whether the study ends with a validation round (``validation_per_participant`` > 0)."""
+    return int(study.settings["validation_per_participant"]) > 0
+
+
 def start_validation(session: Session, study_id: int) -> Study:
     study = get_study(session, study_id, lock=True)
     total = study.settings["iterations"]
     if failed := _failed_note(session, study):
         raise _conflict(study, failed)
     if study.state in ("validating", "done"):
-        if int(study.settings["validation_per_participant"]) < 1:
+        if not has_validation(study):
             raise _conflict(study, f"the study is {study.state}: it has no validation (validation_per_participant 0)")
         ran = "is under way" if study.state == "validating" else "has run"
         raise _conflict(study, f"the study is {study.state}: its validation {ran}")
     if study.state != "ready" or study.iteration < total or study.w_best is None:
         raise _conflict(study, f"validation starts after all {total} iterations are trained")
-    if int(study.settings["validation_per_participant"]) < 1:
+    if not has_validation(study):
         # Only a study trained before such studies ended by themselves gets here: end it now.
         study.state = "done"
         session.flush()

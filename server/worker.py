@@ -25,7 +25,7 @@ from sqlalchemy import select, update
 from server.db import Database
 from server.models import Job, OptimizerState, Participant, Query, Study, Trajectory, as_utc, utcnow
 from server.render import Renderer
-from server.services import OPTIMIZE, VALIDATION, load_optimizer, optimizer_config, preferences_of
+from server.services import OPTIMIZE, VALIDATION, has_validation, load_optimizer, optimizer_config, preferences_of
 from sim import params as P
 
 log = logging.getLogger("prefnav.worker")
@@ -272,7 +272,7 @@ class Worker:
                 st.w_best = [float(x) for x in opt.best()]
                 if st.state == "training":
                     # Without validation judgements there is nothing left to start.
-                    st.state = "ready" if int(st.settings["validation_per_participant"]) > 0 else "done"
+                    st.state = "ready" if has_validation(st) else "done"
 
     def _validation(self, job: Job) -> None:
         """w_best against uniform w; w_best re-rendered with a fresh seed for every judgement."""
