@@ -14,13 +14,16 @@ class NetConfig:
     merge_hidden: int = 64  #: FC after concatenating the branches
     gru_hidden: int = 64  #: GRU state size (64: the update is matmul-bound on 2 CPU cores)
     head_hidden: int = 128  #: FC after the GRU
+    critic_hidden: int = 128  #: width of the two layers of the privileged (feed-forward) critic
 
 
 #: Ranges of the settable numbers (``--set``): counts and sizes are at least 1 (0 divided by zero
 #: or trained on NaN losses), rates and weights above 0, the few that may be 0 listed here.
 _RANGES = {"warmup_steps": (0, float("inf")), "burn_in": (0, float("inf")), "min_alpha": (0, float("inf")),
            "gamma": (0, 1), "tau": (0, 1), "actor_average": (0, 0.999999), "target_entropy": (-float("inf"), float("inf")),
-           "parallel_collection": (0, 1), "keep_snapshots": (0, 1)}
+           "parallel_collection": (0, 1), "keep_snapshots": (0, 1),
+           "privileged_critic": (0, 1), "relabel_share": (0, 1), "corner_share": (0, 1), "corner_jitter": (0, 0.5),
+           "small_crowds": (0, 16)}
 #: Keys whose lower end is excluded (a rate of exactly 0 learns nothing).
 _OPEN_LOW = {"gamma", "tau", "lr_actor", "lr_critic", "lr_alpha", "init_alpha", "updates_per_step", "grad_clip",
              "checkpoint_minutes"}
@@ -53,7 +56,7 @@ class TrainConfig:
     init_alpha: float = 0.1
     min_alpha: float = 0.01  #: entropy-weight floor: without it alpha fell to 0.002, entropy collapsed and stops tripled
     target_entropy: float = -2.0  #: -|A|
-    batch_sequences: int = 32  #: sequences per update
+    batch_sequences: int = 64  #: sequences per update (64: 1.66x the samples per second of update time of 32)
     burn_in: int = 8  #: steps replayed only to warm the GRU state
     train_len: int = 16  #: steps per sequence that carry loss
     replay_steps: int = 8000  #: time steps kept per agent stream (x E*N streams)
@@ -64,6 +67,13 @@ class TrainConfig:
     torch_threads: int = 1  #: 1: the collector steps the environments on the other core; OpenMP spin-waits when oversubscribed
     parallel_collection: bool = True  #: step the environments in a second process while this one updates (policies.collector); False: in turn, in this process; the same run bit for bit over the same rounds (a --minutes budget fits more rounds in with the process)
     collect_steps: int = 20  #: env steps per collection round: the acting actor lags the learner by at most collect_steps * updates_per_step updates
+
+    # Issue 29's levers; each was measured on/off at equal budget (policies/checkpoints/ablation/).
+    privileged_critic: bool = True  #: asymmetric actor-critic: the critics are feed-forward over sim.privileged's state (true neighbours, true scan), the actor keeps SPEC §3's observation
+    relabel_share: float = 0.5  #: share of sampled sequences whose reward part of w (w_stop, w_socialLimit, w_social) is redrawn and their rewards rebuilt (the motion part changes the dynamics: never relabelled)
+    corner_share: float = 0.3  #: share of agents whose motion numbers are drawn near Table II's min/mid/max (departs from SPEC §1's uniform p_W: uniform puts ~0.05 % of episodes near the all-min corner that 7 Table III cells use)
+    corner_jitter: float = 0.05  #: uniform jitter of a corner draw, as a share of the Table I range
+    small_crowds: int = 2  #: extra single environments with fewer agents (1 up to 0.7 n_agents: 1 and 7), so that an empty room happens; each costs the collector about 1 ms a step
 
     checkpoint_minutes: float = 1.5  #: often: the best policy can come early (selection picks among snapshots)
     keep_snapshots: bool = True  #: also keep every checkpoint's policy under snapshots/ (for `prefnav select`)
@@ -119,8 +129,14 @@ class TrainConfig:
             table[name] = value
         return TrainConfig.from_dict(d)
 
+    #: What a config saved before issue 29's levers existed ran with (its run resumes as it was).
+    _BEFORE_LEVERS = {"privileged_critic": False, "relabel_share": 0.0, "corner_share": 0.0, "small_crowds": 0,
+                      "batch_sequences": 32}
+
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
         d = dict(d)
+        if "privileged_critic" not in d:
+            d = {**cls._BEFORE_LEVERS, **d}
         net = NetConfig(**d.pop("net", {}))
         return cls(net=net, **d)

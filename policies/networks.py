@@ -94,3 +94,18 @@ class Critic(nn.Module):
 
     def q(self, feat, action):
         return self.head(torch.cat([feat, self.action(action)], dim=-1))
+
+
+class StateCritic(nn.Module):
+    """Q(s, w, a) of the asymmetric actor-critic: feed-forward over the privileged state
+    (``sim.privileged``: true scan, neighbours' positions, velocities and time to collision), which
+    is near-Markov, so the critic needs no memory; only training uses it, the actor never sees ``s``."""
+
+    def __init__(self, cfg: NetConfig, state_dim: int):
+        super().__init__()
+        h = cfg.critic_hidden
+        self.net = nn.Sequential(nn.Linear(state_dim + W_DIM + ACT_DIM, h), nn.ReLU(), nn.Linear(h, h), nn.ReLU(),
+                                 nn.Linear(h, 1))
+
+    def forward(self, state, w, action):
+        return self.net(torch.cat([state, w, action], dim=-1))

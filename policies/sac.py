@@ -10,7 +10,8 @@ import torch
 from torch import nn
 
 from policies.config import TrainConfig
-from policies.networks import Actor, Critic
+from policies.networks import Actor, Critic, StateCritic
+from sim import privileged
 
 
 def critic_target(r, q1_next, q2_next, logp_next, alpha, gamma):
@@ -32,7 +33,10 @@ class SAC:
     def __init__(self, cfg: TrainConfig):
         self.cfg = cfg
         self.actor = Actor(cfg.net)
-        self.q1, self.q2 = Critic(cfg.net), Critic(cfg.net)
+        if cfg.privileged_critic:
+            self.q1, self.q2 = StateCritic(cfg.net, privileged.DIM), StateCritic(cfg.net, privileged.DIM)
+        else:
+            self.q1, self.q2 = Critic(cfg.net), Critic(cfg.net)
         self.q1_t, self.q2_t = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
         for p in list(self.q1_t.parameters()) + list(self.q2_t.parameters()):
             p.requires_grad_(False)
@@ -59,8 +63,10 @@ class SAC:
     def _zeros(self, batch: int) -> torch.Tensor:
         return torch.zeros(1, batch, self.cfg.net.gru_hidden)
 
-    def update(self, obs, w, act, rew) -> dict[str, float]:
-        """One gradient step on sequences: obs/w ``(B, burn+L+1, .)``, act ``(B, burn+L, 2)``, rew ``(B, burn+L)``."""
+    def update(self, obs, w, act, rew, priv=None) -> dict[str, float]:
+        """One gradient step on sequences: obs/w/priv ``(B, burn+L+1, .)``, act ``(B, burn+L, 2)``, rew ``(B, burn+L)``."""
+        if self.cfg.privileged_critic:
+            return self._update_privileged(obs, w, act, rew, priv)
         cfg = self.cfg
         b = cfg.burn_in
         obs, w, act, rew = (torch.as_tensor(x) for x in (obs, w, act, rew))
@@ -97,6 +103,47 @@ class SAC:
         nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
         self.opt_actor.step()
 
+        return self._finish(loss_q, loss_pi, logp, alpha, q1)
+
+    def _update_privileged(self, obs, w, act, rew, priv) -> dict[str, float]:
+        """The asymmetric update: the actor's GRU over the observations (burn-in, then the window),
+        the critics feed-forward over the privileged state of every step at once."""
+        cfg = self.cfg
+        b = cfg.burn_in
+        obs, w, act, rew, priv = (torch.as_tensor(x) for x in (obs, w, act, rew, priv))
+        B = obs.shape[0]
+        alpha = self.alpha()
+        with torch.no_grad():
+            h = self.actor.trunk(obs[:, :b], w[:, :b], self._zeros(B))[1] if b else self._zeros(B)
+        o, ww, s, a_data, r = obs[:, b:], w[:, b:], priv[:, b:], act[:, b:], rew[:, b:].unsqueeze(-1)
+        mu, log_std, _ = self.actor(o, ww, h)
+        with torch.no_grad():
+            a_next, logp_next = Actor.sample(mu[:, 1:], log_std[:, 1:])
+            s1, w1 = s[:, 1:], ww[:, 1:]
+            y = critic_target(r, self.q1_t(s1, w1, a_next), self.q2_t(s1, w1, a_next), logp_next, alpha, cfg.gamma)
+        s0, w0 = s[:, :-1], ww[:, :-1]
+        q1, q2 = self.q1(s0, w0, a_data), self.q2(s0, w0, a_data)
+        loss_q = nn.functional.mse_loss(q1, y) + nn.functional.mse_loss(q2, y)
+        self.opt_critic.zero_grad(set_to_none=True)
+        loss_q.backward()
+        nn.utils.clip_grad_norm_(self._online, cfg.grad_clip)
+        self.opt_critic.step()
+
+        a_pi, logp = Actor.sample(mu[:, :-1], log_std[:, :-1])
+        for p in self._online:  # the actor's loss flows through the critics; their weights stay
+            p.requires_grad_(False)
+        loss_pi = actor_loss(self.q1(s0, w0, a_pi), self.q2(s0, w0, a_pi), logp, alpha)
+        self.opt_actor.zero_grad(set_to_none=True)
+        loss_pi.backward()
+        for p in self._online:
+            p.requires_grad_(True)
+        nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
+        self.opt_actor.step()
+        return self._finish(loss_q, loss_pi, logp, alpha, q1)
+
+    def _finish(self, loss_q, loss_pi, logp, alpha, q1) -> dict[str, float]:
+        """The entropy weight's step, the target and averaged-actor updates, and the losses."""
+        cfg = self.cfg
         loss_a = alpha_loss(self.log_alpha, logp, cfg.target_entropy)
         self.opt_alpha.zero_grad(set_to_none=True)
         loss_a.backward()

@@ -22,12 +22,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from policies.collector import InlineCollector, ProcessCollector
+from policies.collector import InlineCollector, ProcessCollector, n_streams
 from policies.config import TrainConfig
 from policies.policy import Policy
 from policies.replay import SequenceReplay
 from policies.sac import SAC
 from sim import params as P
+from sim import privileged
 from sim.bank import World
 from sim.layout import make_layout
 
@@ -118,9 +119,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
     if cfg.collect_steps < 1:
         raise ValueError(f"collect_steps must be >= 1, got {cfg.collect_steps}")
     rng = np.random.default_rng(run_seed)
-    S = cfg.n_envs * cfg.n_agents
+    S = n_streams(cfg)
     seq_len = cfg.burn_in + cfg.train_len
-    replay = SequenceReplay(cfg.replay_steps, S, 26, P.DIM, 2, cfg.episode_steps)
+    replay = SequenceReplay(cfg.replay_steps, S, 26, P.DIM, 2, cfg.episode_steps,
+                            priv_dim=privileged.DIM if cfg.privileged_critic else 0)
     metrics_path = out / "metrics.csv"
     new_file = not metrics_path.is_file() or not resumed
     mf = metrics_path.open("w" if new_file else "a", newline="")
@@ -157,7 +159,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
     def spend(n: int) -> None:
         nonlocal last_losses
         for _ in range(n):
-            last_losses = sac.update(*replay.sample(rng, cfg.batch_sequences, seq_len))
+            batch = replay.sample(rng, cfg.batch_sequences, seq_len, cfg.relabel_share)
+            last_losses = sac.update(batch.obs, batch.w, batch.act, batch.rew, batch.priv)
             counters["updates"] += 1
             window["updates"] += 1
 
@@ -184,7 +187,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
             rounds_done += 1
             ends = {e["step"]: e for e in data.episode_ends}
             for k in range(len(data.rew)):
-                replay.add(data.obs[k], data.w[k], data.act[k], data.rew[k])
+                replay.add(data.obs[k], data.w[k], data.act[k], data.rew[k], data.free[k], data.stop[k],
+                           data.t_social[k], None if data.priv is None else data.priv[k])
                 if k in ends:
                     e = ends[k]
                     last_episode = {key: e[key] for key in ("episode_return", "waypoints", "stops", "collisions")}

@@ -22,7 +22,8 @@ def test_replay_windows_never_cross_an_episode_boundary():
     rb = SequenceReplay(capacity_steps=25, n_streams=S, obs_dim=1, w_dim=1, act_dim=1, episode_steps=T)
     for g in range(40):  # wraps the ring; obs carries its global step
         rb.add(np.full((S, 1), g), np.zeros((S, 1)), np.zeros((S, 1)), np.full(S, g))
-    obs, _, _, rew = rb.sample(np.random.default_rng(0), batch=500, length=4)
+    obs, _, _, rew, priv, relabelled = rb.sample(np.random.default_rng(0), batch=500, length=4)
+    assert priv is None and not relabelled.any()
     g0 = obs[:, 0, 0]
     assert np.all(np.diff(obs[..., 0], axis=1) == 1)  # consecutive steps
     assert np.all(g0 // T == (g0 + 4) // T)  # one episode
@@ -66,15 +67,22 @@ def test_gru_state_is_reset_at_episode_starts():
     assert not torch.allclose(mu_cont[:, 3:], mu_fresh, atol=1e-4)
 
 
-def test_sac_update_reduces_critic_loss_on_a_fixed_batch():
+@pytest.mark.parametrize("privileged_critic", [True, False])
+def test_sac_update_reduces_critic_loss_on_a_fixed_batch(privileged_critic):
+    from sim import privileged
+
     torch.manual_seed(0)
-    cfg = TrainConfig(batch_sequences=8, burn_in=2, train_len=4, net=SMALL, lr_critic=3e-3)
+    cfg = TrainConfig(batch_sequences=8, burn_in=2, train_len=4, net=SMALL, lr_critic=3e-3,
+                      privileged_critic=privileged_critic)
     sac = SAC(cfg)
     rng = np.random.default_rng(0)
     L = cfg.burn_in + cfg.train_len
     batch = (rng.normal(size=(8, L + 1, 26)).astype(np.float32), rng.uniform(-1, 1, (8, L + 1, 7)).astype(np.float32),
-             rng.uniform(-1, 1, (8, L, 2)).astype(np.float32), rng.normal(size=(8, L)).astype(np.float32))
+             rng.uniform(-1, 1, (8, L, 2)).astype(np.float32), rng.normal(size=(8, L)).astype(np.float32),
+             rng.normal(size=(8, L + 1, privileged.DIM)).astype(np.float32) if privileged_critic else None)
+    actor_before = [p.detach().clone() for p in sac.actor.parameters()]
     first = sac.update(*batch)["loss_q"]
+    assert any(not torch.equal(a, p) for a, p in zip(actor_before, sac.actor.parameters()))  # the actor learns too
     for _ in range(60):
         last = sac.update(*batch)["loss_q"]
     assert last < 0.5 * first

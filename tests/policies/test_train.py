@@ -10,6 +10,7 @@ import torch
 
 from policies.config import NetConfig, TrainConfig
 from policies.policy import load_policy
+from policies.collector import crowd_sizes
 from policies.train import train
 
 TINY = dict(parallel_collection=False, n_envs=2, n_agents=3, episode_steps=12, n_mazes=1, n_rooms=1, warmup_steps=8, burn_in=2, train_len=4,
@@ -97,7 +98,7 @@ def test_the_collector_process_gives_the_same_run_as_collecting_in_turn(tmp_path
     assert inline["counters"]["env_steps"] == process["counters"]["env_steps"] == 60  # 12 rounds of 5 steps
     # one update per step after the 8 warm-up steps (steps 9-60), the last round's spent at the end
     assert inline["counters"]["updates"] == process["counters"]["updates"] == 60 - 8
-    assert inline["counters"]["episodes"] == process["counters"]["episodes"] == 2 * (60 // 12)
+    assert inline["counters"]["episodes"] == process["counters"]["episodes"] == (TINY["n_envs"] + len(crowd_sizes(cfg))) * (60 // 12)  # main envs and small crowds
     for net in ("actor", "q1", "q2", "actor_avg"):
         for name, value in inline["sac"][net].items():
             assert torch.equal(value, process["sac"][net][name]), (net, name)
