@@ -11,7 +11,7 @@ Measures, as medians over repeats:
 * ``mean_std``: ``UtilityNet.mean_std`` over 3,500 w x 50 weight samples. Target: 0.5 s.
 * ``pairwisegp_advance``: the comparison on the same 100 preferences, BoTorch's PairwiseGP
   fit (Laplace MLL) plus the choice of the next 10 queries by analytic EUBO over
-  10 x 200 candidate pairs (``preference.search.PairwiseGPSearch.advance``, as the oracle
+  10 x 200 candidate pairs (``experiments.search.PairwiseGPSearch.advance``, as the oracle
   experiment runs it). Needs the ``bench`` extra; without it the row says ``skipped``.
 
 Prints one JSON object per configuration per line and writes the same lines to
@@ -155,7 +155,7 @@ def main(argv=None) -> int:
 
 def _pairwisegp_row(win, lose, config: PreferenceConfig, repeats: int, env: dict) -> dict:
     """PairwiseGP fit + EUBO choice of the next queries on the same preferences."""
-    from preference.search import PairwiseGPSearch, botorch_available
+    from experiments.search import PairwiseGPSearch, botorch_available
 
     fields = dict(n_preferences=len(win), n_query=config.n_query, n_top=config.n_top)
     if not botorch_available():

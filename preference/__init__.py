@@ -6,10 +6,10 @@ Three layers, BoTorch style: the model gives the posterior of f at W
 (:mod:`preference.selection`); :class:`PreferenceOptimizer` runs Algorithm 2 with them.
 Every w in and out is a numpy array of the 7 values in physical units (SPEC §1 order).
 
-Judges of trajectory pairs (the SPEC §8 metric oracle, synthetic participants) are in
-:mod:`preference.oracle`; the oracle experiment of Fig. 5 and its comparisons (random search,
-BoTorch's PairwiseGP) in :mod:`preference.experiment`, :mod:`preference.search` and
-:mod:`preference.report` (``prefnav oracle``).
+This package is the library the study server uses. The judges of trajectory pairs (the SPEC §8
+metric oracle, synthetic participants), the oracle experiment of Fig. 5 and its comparisons
+(random search, BoTorch's PairwiseGP) are experiments built on it: :mod:`experiments.oracle`,
+:mod:`experiments.experiment`, :mod:`experiments.search`, :mod:`experiments.report`.
 """
 from . import errors
 from .errors import (
@@ -22,15 +22,11 @@ from .errors import (
 )
 from .model import UtilityNet
 from .optimizer import PreferenceConfig, PreferenceOptimizer
-from .oracle import MetricOracle, PairRenderer, SyntheticParticipant
 
 __all__ = [
     "PreferenceOptimizer",
     "PreferenceConfig",
     "UtilityNet",
-    "MetricOracle",
-    "SyntheticParticipant",
-    "PairRenderer",
     "errors",
     "PreferenceError",
     "InvalidParameterError",

@@ -7,8 +7,8 @@ are Bradley-Terry draws (:func:`preference.synthetic.choose`) at temperature ``-
 utility units (0: always the better side).
 
 Utilities: the synthetic participants of the preference package
-(:data:`preference.oracle.PARTICIPANTS`: ``speedy``, ``cautious``, ``cafe``), applied to
-:func:`preference.oracle.series_features` of the overlay series, the same features the oracle
+(:data:`experiments.oracle.PARTICIPANTS`: ``speedy``, ``cautious``, ``cafe``), applied to
+:func:`experiments.oracle.series_features` of the overlay series, the same features the oracle
 experiments' synthetic participants read from whole trajectories.
 
 Tokens: the API shows participant tokens only once, in the answer to ``POST /api/studies``;
@@ -28,7 +28,7 @@ from typing import Callable, Optional
 import numpy as np
 import typer
 
-from preference.oracle import PARTICIPANTS, SyntheticParticipant, series_features
+from experiments.oracle import PARTICIPANTS, SyntheticParticipant, series_features
 from preference.synthetic import choose as bt_choose
 
 app = typer.Typer()

@@ -55,7 +55,7 @@ def pick_controller(kind: Optional[str], policy: Optional[Path]):
     The identity names the simulator too (``sim.version.source_digest``), so that a folder of
     results is never resumed on another simulator."""
     from policies import DEFAULT_CHECKPOINT
-    from preference.experiment import controller_identity
+    from experiments.experiment import controller_identity
 
     path = Path(policy) if policy is not None else DEFAULT_CHECKPOINT
     if kind is None:
@@ -134,10 +134,10 @@ def oracle(
                                               help="Only rebuild results.json/table.md/figure.png from OUT/cells.")] = False,
 ) -> None:
     """Run Algorithm 2 (and the comparisons) against the SPEC §8 metric oracle; resumable."""
-    from preference.experiment import (RUN_FORMAT, ExperimentConfig, ExperimentMismatch, check_run, pending,
+    from experiments.experiment import (RUN_FORMAT, ExperimentConfig, ExperimentMismatch, check_run, pending,
                                        run_experiment)
-    from preference.report import write_report
-    from preference.search import botorch_available
+    from experiments.report import write_report
+    from experiments.search import botorch_available
 
     _check_folder_kind(out, RUN_FORMAT)
     if report_only:
@@ -225,8 +225,8 @@ def landscape(
                                               help="Only rebuild landscape.json/.md/.png from OUT.")] = False,
 ) -> None:
     """Spread of the oracle metrics over uniform w, with the baselines and each method's top-1 placed in it."""
-    from preference.experiment import ExperimentMismatch
-    from preference.landscape import (LANDSCAPE_FORMAT, LandscapeConfig, pending_trajectories, run_landscape,
+    from experiments.experiment import ExperimentMismatch
+    from experiments.landscape import (LANDSCAPE_FORMAT, LandscapeConfig, pending_trajectories, run_landscape,
                                       write_landscape_report)
 
     _check_folder_kind(out, LANDSCAPE_FORMAT)

@@ -99,7 +99,7 @@ def test_unknown_pairing_is_refused():
 
 def test_cells_from_before_the_pairing_field_still_count_as_independent():
     from preference import PreferenceConfig
-    from preference.experiment import alg2_cell_is_current
+    from experiments.experiment import alg2_cell_is_current
 
     now = PreferenceConfig().to_dict()
     before = {k: v for k, v in now.items() if k != "pairing"}
