@@ -4,6 +4,7 @@ from __future__ import annotations
 import gc
 import json
 import logging
+import math
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -33,12 +34,32 @@ FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
 MAX_ECHOED_INPUT = 200
 
 
+def json_safe(value):
+    """``value`` with what JSON cannot carry made printable: a body may hold NaN, Infinity (or
+    1e400, read as infinity) and lone surrogates ("\\ud800"), which Python's JSON reader accepts
+    but the answer that echoes them cannot encode (a 500 instead of the 422)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "NaN" if value != value else ("Infinity" if value > 0 else "-Infinity")
+    if isinstance(value, str):
+        # Only a string with a surrogate changes: UTF-8 refuses it, and the escape shows which.
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            return value.encode("utf-8", "backslashreplace").decode("utf-8")
+        return value
+    if isinstance(value, dict):
+        return {json_safe(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
 def readable_errors(errors) -> list:
     """FastAPI's 422 ``detail`` list, for people: pydantic's "Value error, " prefix on our own
     validators' messages is dropped and a long input is cut (``loc``, ``type`` stay as they are):
     a string to its first characters, anything else (a whole body, a list) to a note of its size."""
     out = []
-    for e in jsonable_encoder(errors):
+    for e in json_safe(jsonable_encoder(errors)):
         e = dict(e)
         e["msg"] = e.get("msg", "").removeprefix("Value error, ")
         value = e.get("input")
