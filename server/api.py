@@ -151,6 +151,19 @@ def summary(study_id: StudyId, session: ReadSessionDep, _: AdminDep) -> dict:
     return svc.summary(session, svc.get_study(session, study_id))
 
 
+#: A cell starting with one of these is a formula to Excel, LibreOffice and Google Sheets
+#: (OWASP's CSV injection rule): a participant's ``request_id`` of ``=HYPERLINK(...)`` became a
+#: link in the experimenter's sheet.
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_cell(value):
+    """A text cell as a sheet shows it, never run: a leading quote makes a formula text."""
+    if isinstance(value, str) and value.startswith(FORMULA_STARTS):
+        return "'" + value
+    return value
+
+
 @router.get("/studies/{study_id}/export", tags=["experimenter"])
 def export(study_id: StudyId, session: ReadSessionDep, _: AdminDep, format: Literal["json", "csv"] = Q("json")):
     study = svc.get_study(session, study_id)
@@ -166,7 +179,8 @@ def export(study_id: StudyId, session: ReadSessionDep, _: AdminDep, format: Lite
     wr = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
     wr.writeheader()
     for v in votes:
-        row = dict(v)
+        # Numbers (negative w included) stay numbers: only text is neutralised.
+        row = {k: csv_cell(x) for k, x in v.items()}
         row.update({f"w_A_{n}": x for n, x in zip(svc.P.NAMES, v["w_A"])})
         row.update({f"w_B_{n}": x for n, x in zip(svc.P.NAMES, v["w_B"])})
         wr.writerow(row)
