@@ -25,29 +25,37 @@ import uuid
 from pathlib import Path
 from typing import Callable, Optional
 
-import numpy as np
 import typer
-
-from experiments.oracle import PARTICIPANTS, SyntheticParticipant, series_features
-from preference.synthetic import choose as bt_choose
 
 app = typer.Typer()
 
-UTILITIES = tuple(PARTICIPANTS)
+# The names of experiments.oracle.PARTICIPANTS, spelled out: importing that module pulls in torch
+# (seconds), and `--help` or a mistyped option must answer at once. A test keeps the two equal.
+UTILITIES = ("speedy", "cautious", "cafe")
+#: The demo study delivers drinks in the cafe, so its simulated participants care for that.
+DEFAULT_UTILITY = "cafe"
 
 
 def features(side: dict) -> dict[str, float]:
     """:func:`series_features` of one side of a ``/api/me/next`` pair (its overlay series)."""
+    import numpy as np
+
+    from experiments.oracle import series_features
+
     ov = side["overlay"]
     return series_features(ov["v"], ov["omega"], ov["t_social"], np.asarray(ov["r_stop"]) < 0)
 
 
 def utility_of(side: dict, name: str) -> float:
+    from experiments.oracle import SyntheticParticipant
+
     return SyntheticParticipant.named(name).utility_of_features(features(side))
 
 
-def choose(pair: dict, name: str, noise: float, rng: np.random.Generator) -> str:
+def choose(pair: dict, name: str, noise: float, rng) -> str:
     """'A' or 'B' for a ``/api/me/next`` pair (Bradley-Terry at temperature ``noise``)."""
+    from preference.synthetic import choose as bt_choose
+
     ua, ub = utility_of(pair["A"], name), utility_of(pair["B"], name)
     return "A" if bool(bt_choose(ua, ub, rng, temperature=noise)) else "B"
 
@@ -142,6 +150,7 @@ def run_bots(url: str, tokens: list[str], utility: str, *, study: int | None = N
         TimeoutError: not finished within ``timeout_s``.
     """
     import httpx
+    import numpy as np
 
     if utility not in UTILITIES:
         raise ValueError(f"unknown utility {utility!r}; one of {sorted(UTILITIES)}")
@@ -220,7 +229,7 @@ def _vote_until_done(http, tokens, utility, stats, rng, *, study, noise, admin, 
 @app.command("bots")
 def bots(
     study: int = typer.Option(..., "--study", help="Study id."),
-    utility: str = typer.Option(..., "--utility", help="Hidden utility: speedy, cautious or cafe."),
+    utility: str = typer.Option(DEFAULT_UTILITY, "--utility", help="Hidden utility: speedy, cautious or cafe."),
     noise: float = typer.Option(0.3, "--noise", min=0.0, help="Bradley-Terry temperature in utility units (0: noiseless)."),
     url: Optional[str] = typer.Option(None, "--url", help="Server URL (default PREFNAV_PUBLIC_URL or http://HOST:PORT)."),
     links: Optional[Path] = typer.Option(None, "--links", exists=True, dir_okay=False,
@@ -228,7 +237,8 @@ def bots(
     tokens: Optional[str] = typer.Option(None, "--tokens", help="Comma-separated participant tokens (instead of --links)."),
     drive: bool = typer.Option(False, "--drive", help="Also start iterations and the validation (needs the admin token)."),
     admin_token: Optional[str] = typer.Option(None, "--admin-token", envvar="PREFNAV_ADMIN_TOKEN",
-                                              help="Experimenter token, for --drive (default PREFNAV_ADMIN_TOKEN)."),
+                                              help="Experimenter token, for --drive (default PREFNAV_ADMIN_TOKEN, "
+                                                   "from the environment or .env as the server reads it)."),
     until: str = typer.Option("done", "--until", help="done: until the study is done; round: until no bot has a pair."),
     seed: int = typer.Option(0, "--seed", help="Seed of the judgement noise."),
     timeout: float = typer.Option(3600.0, "--timeout", help="Give up after this many seconds."),
@@ -238,6 +248,10 @@ def bots(
         raise typer.BadParameter(f"one of {', '.join(UTILITIES)}", param_hint="--utility")
     if until not in ("done", "round"):
         raise typer.BadParameter("done or round", param_hint="--until")
+    if drive and not admin_token:
+        from server.config import Settings
+
+        admin_token = Settings().admin_token  # .env too, where `prefnav serve` found it
     if drive and not admin_token:
         raise typer.BadParameter("--drive needs the admin token (--admin-token or PREFNAV_ADMIN_TOKEN)",
                                  param_hint="--admin-token")

@@ -65,6 +65,8 @@ def serve(
                 try:
                     _write_links(demo_links, study, tokens, settings.base_url, replace=True)
                     typer.echo(f"  (also in {demo_links}, for `prefnav bots --study {study.id} --links {demo_links}`)")
+                    typer.echo("  simulated participants for the whole study, validation included: "
+                               + _demo_bots_line(study.id, demo_links, settings, app_.state.admin_token_generated))
                 except OSError as exc:
                     typer.echo(f"prefnav serve: could not write {demo_links} ({exc.strerror})", err=True)
     typer.echo(f"prefnav: experimenter dashboard on {settings.base_url}/dashboard (log in with the admin token)")
@@ -73,6 +75,24 @@ def serve(
     typer.echo(f"prefnav: API on {settings.base_url}/api (docs {settings.base_url}/docs); admin token: {source}; "
                f"database {_safe_url(settings.url)}")
     uvicorn.run(app_, host=settings.host, port=settings.port, log_level="info")
+
+
+def _demo_bots_line(study_id: int, links: Path, settings, fresh_token: str | None) -> str:
+    """A ``prefnav bots`` line that runs as printed and finishes the demo unattended: its rounds
+    open by themselves, but the validation waits for the experimenter (the dashboard's "Start
+    validation"), so these bots start it (``--drive``) with an admin token they can find."""
+    import shlex
+    import sys
+
+    # The program as it was called (.venv/bin/prefnav from a set-up clone), else the installed name.
+    prog = sys.argv[0] if Path(sys.argv[0]).name == "prefnav" else "prefnav"
+    words = [prog, "bots", "--study", str(study_id), "--links", str(links), "--drive"]
+    if fresh_token:
+        words += ["--admin-token", fresh_token]  # printed just above anyway, and nowhere else to read
+    elif not settings.admin_token:  # generated at an earlier start: only its hash is left
+        return shlex.join(words) + " --admin-token TOKEN (the admin token of the first start)"
+    # else PREFNAV_ADMIN_TOKEN, from the environment or .env, which `prefnav bots --drive` reads as well
+    return shlex.join(words)
 
 
 def _port_taken(host: str, port: int) -> tuple[str, str] | None:
