@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import logging
+import random
 import threading
 import time
 import traceback
@@ -29,6 +30,12 @@ from server.services import OPTIMIZE, VALIDATION, has_validation, load_optimizer
 from sim import params as P
 
 log = logging.getLogger("prefnav.worker")
+
+#: Which side of a pair is shown as A, and which of its trajectories is stored (and numbered)
+#: first. Not from the study seed: the seed is 0 unless set and the code is public, so a
+#: seeded draw would tell a participant which side is w1 (the validation's w_best) as surely as
+#: the smaller trajectory id did when w1 was always stored first.
+_blind = random.SystemRandom()
 
 
 #: The longest wait before a failed job's next attempt, whatever ``retry_delay_s`` and the count.
@@ -162,7 +169,6 @@ class Worker:
 
     def _render_queries(self, job: Job, study: Study, kind: str, iteration: int, pairs, participants) -> list[dict]:
         """Render every pair; return rows ready to insert (trajectories as bytes)."""
-        rng = np.random.default_rng([int(study.settings.get("seed", 0)), iteration, 1 if kind == VALIDATION else 0])
         controller = study.settings.get("controller")
         if controller and controller != self.renderer.kind:
             renderer = Renderer(controller, self.renderer.policy_path)
@@ -178,7 +184,8 @@ class Worker:
         for idx, ((w1, w2), (t1, t2), seed) in enumerate(zip(pairs, rendered, seeds)):
             rows.append({"index": idx, "w1": [float(x) for x in w1], "w2": [float(x) for x in w2], "seed": seed,
                          # encoded here, not in the write transaction that stores them
-                         "first_is_a": bool(rng.random() < 0.5), "t1": t1.to_bytes(), "t2": t2.to_bytes(),
+                         "first_is_a": _blind.random() < 0.5, "t1_first": _blind.random() < 0.5,
+                         "t1": t1.to_bytes(), "t2": t2.to_bytes(),
                          "participant_id": participants[idx % len(participants)].id,
                          "controller": renderer.kind})
         return rows
@@ -187,8 +194,11 @@ class Worker:
         for r in rows:
             t1 = Trajectory(study_id=study_id, w=r["w1"], env_seed=r["seed"], controller=r["controller"], data=r["t1"])
             t2 = Trajectory(study_id=study_id, w=r["w2"], env_seed=r["seed"], controller=r["controller"], data=r["t2"])
-            s.add_all([t1, t2])
-            s.flush()
+            # The ids of one pair are consecutive: flushed one at a time, in a random order, the
+            # smaller is w1's or w2's by chance.
+            for t in ((t1, t2) if r["t1_first"] else (t2, t1)):
+                s.add(t)
+                s.flush()
             s.add(Query(study_id=study_id, kind=kind, iteration=iteration, index=r["index"],
                         participant_id=r["participant_id"], w1=r["w1"], w2=r["w2"], first_is_a=r["first_is_a"],
                         env_seed=r["seed"], traj1_id=t1.id, traj2_id=t2.id))
