@@ -8,9 +8,11 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Query as Q, Request
 from fastapi.responses import Response
+from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import select
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from server import services as svc
 from server.models import Participant, Query, Study, Trajectory as TrajRow
@@ -66,7 +68,45 @@ def require_participant(session: ReadSessionDep, creds: Creds) -> Participant:
 AdminDep = Annotated[None, Depends(require_admin)]
 ParticipantDep = Annotated[Participant, Depends(require_participant)]
 
-router = APIRouter(prefix="/api")
+
+def _token_check(dependant):
+    """The token check among a route's dependencies (``require_admin`` or ``require_participant``), if any."""
+    for d in dependant.dependencies:
+        if d.call in (require_admin, require_participant):
+            return d.call
+        if (found := _token_check(d)) is not None:
+            return found
+    return None
+
+
+class TokenFirstRoute(APIRoute):
+    """A route with a body checks the token before it reads the body: FastAPI reads and parses
+    the body first, then solves the dependencies, so anyone could make the server read and
+    parse up to the body limit for a 401. Routes without a body are left as they are."""
+
+    def get_route_handler(self):
+        handler = super().get_route_handler()
+        check = _token_check(self.dependant) if self.body_field is not None else None
+        if check is None:
+            return handler
+
+        def check_token(request: Request, creds) -> None:
+            with request.app.state.db.read_session() as session:
+                if check is require_admin:
+                    require_admin(request, session, creds)
+                else:
+                    require_participant(session, creds)
+
+        async def token_first(request: Request):
+            await run_in_threadpool(check_token, request, await bearer(request))
+            # The dependency checks it again: one indexed SELECT, and the handler keeps the
+            # participant of its own session.
+            return await handler(request)
+
+        return token_first
+
+
+router = APIRouter(prefix="/api", route_class=TokenFirstRoute)
 
 
 @router.get("/health", tags=["meta"])

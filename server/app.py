@@ -19,6 +19,7 @@ from server.api import router
 from server.config import Settings, StudyDefaults, get_settings, load
 from server.db import Database
 from server.errors import ServiceError
+from server.limits import BodyLimit
 from server.migrate import upgrade, wait_for_database
 from server.pages import install_log_masking, mount_static
 from server.pages import router as pages_router
@@ -129,6 +130,7 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
     app.state.admin_token_generated = fresh
     app.state.notify = worker.notify
     app.state.viewer = None  # the viser participant viewer, started in the lifespan
+    app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["Authorization", "Content-Type"])

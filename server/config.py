@@ -88,6 +88,9 @@ class Settings(BaseSettings):
         True, description="Exempt the objects made at start-up (torch, the policy, viser: ~300,000) from "
                           "the garbage collector's full passes, each of which otherwise stalls every request.")
     run_worker: bool = Field(True, description="Run the background worker in this process (off for API-only replicas).")
+    max_body_bytes: int = Field(
+        262_144, ge=1024, description="The largest request body taken, in bytes; a larger one is answered 413 "
+                                      "before it is read (the largest valid body, a study of 100 participants, is ~15 kB).")
 
     @field_validator("controller")
     @classmethod
