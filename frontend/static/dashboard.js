@@ -11,7 +11,8 @@
   };
   const STATE_TEXT = {draft: "draft", collecting: "collecting votes", training: "training", ready: "ready",
     validating: "validating", done: "done"};
-  const S = {token: null, studies: [], selected: null, summaryKey: null, queriesKey: null, qIter: null, timer: null};
+  const TOP_CANDIDATES = 10;
+  const S = {allCandidates: false, token: null, studies: [], selected: null, summaryKey: null, queriesKey: null, qIter: null, timer: null};
 
   // ------------------------------------------------------------------ API
 
@@ -112,20 +113,28 @@
   // A job's error is "Type: message" and then the traceback's last frames.
   function firstLine(text) { return text ? text.split("\n")[0] : ""; }
 
+  // The icon of a job's status: drawn by app.css, so it shows without emoji fonts (a lab PC's
+  // Chromium drew the hourglass glyph as an empty box).
+  function jobIcon(job) {
+    return !job ? "" : job.status === "failed" ? "failed" : job.status === "done" ? "done" : "busy";
+  }
+
   function jobText(job, st) {
     if (!job) return "No background job yet.";
+    // After the last iteration no next pairs are rendered: the validation (if any) is started by hand.
+    const next = job.iteration < st.iterations ? ` and rendering the pairs of iteration ${job.iteration + 1}` : "";
     const what = {prepare: `rendering the pairs of iteration ${job.iteration}`,
-      train: `training the utility net on iteration ${job.iteration}'s votes and rendering the next pairs`,
+      train: `training the utility net on iteration ${job.iteration}'s votes${next}`,
       validation: "rendering the validation pairs"}[job.kind] || `${job.kind} ${job.iteration}`;
     const reason = firstLine(job.error);
-    if (job.status === "failed") return `⚠ Failed: ${what}, after ${job.attempts} attempt${job.attempts === 1 ? "" : "s"}: ` +
+    if (job.status === "failed") return `Failed: ${what}, after ${job.attempts} attempt${job.attempts === 1 ? "" : "s"}: ` +
       `${reason || "unknown error"}. Fix the cause, then click "Retry the failed job".`;
-    if (job.status === "running") return `⏳ Running: ${what}` + (job.progress ? ` (${Math.round(job.progress * 100)}%)` : "") +
+    if (job.status === "running") return `Running: ${what}` + (job.progress ? ` (${Math.round(job.progress * 100)}%)` : "") +
       (job.attempts > 1 ? `, attempt ${job.attempts}` : "") + (reason ? `; last error: ${reason}` : "");
     const wait = job.not_before ? Math.ceil((new Date(job.not_before) - Date.now()) / 1000) : 0;
-    if (job.status === "pending") return `⏳ Queued: ${what}` + (reason ? `; retrying after: ${reason}` : "") +
+    if (job.status === "pending") return `Queued: ${what}` + (reason ? `; retrying after: ${reason}` : "") +
       (wait > 0 ? ` (next attempt in ${wait} s)` : "");
-    return `✓ Done: ${what}.`;
+    return `Done: ${what}.`;
   }
 
   async function renderStudy(st) {
@@ -135,7 +144,13 @@
     $("s-round").textContent = st.state === "validating" || st.state === "done" ? `${st.iterations} iteration${st.iterations === 1 ? "" : "s"}` + (validates ? " + validation" : "")
       : `iteration ${st.iteration} of ${st.iterations}` + (st.prepared > st.iteration ? ` · iteration ${st.prepared} rendered` : "");
     $("s-created").textContent = "created " + new Date(st.created_at).toLocaleString();
-    $("s-job").textContent = jobText(st.job, st);
+    const jt = jobText(st.job, st), ji = jobIcon(st.job), sj = $("s-job");
+    if (sj.textContent !== jt || sj.dataset.icon !== ji) {  // rebuilt only on a change: the spinner keeps turning
+      sj.dataset.icon = ji;
+      sj.replaceChildren(...(ji ? [Object.assign(document.createElement("span"), {className: "icon icon-" + ji})] : []),
+        document.createTextNode(jt));
+      if (ji) sj.firstChild.setAttribute("aria-hidden", "true");
+    }
     $("s-job").className = "small " + (st.job && st.job.status === "failed" ? "error" : "");
     const trace = st.job && st.job.error && st.job.status !== "done" ? st.job.error.split("\n").slice(1).join("\n").trim() : "";
     $("s-job-trace").hidden = !trace;
@@ -149,6 +164,10 @@
     const stuck = st.next_action === "retry_job";
     br.hidden = !stuck; br.disabled = !stuck;
     const late = st.state === "validating" || st.state === "done";
+    // The button of the next step is the blue one: "Start validation" once the iterations are done.
+    const validationNext = st.next_action === "start_validation";
+    bi.classList.toggle("primary", !late && !validationNext);
+    bv.classList.toggle("primary", validationNext);
     bi.disabled = st.next_action !== "start_iteration";
     bi.textContent = late || st.iteration >= st.iterations && st.state === "ready" ? "All iterations done"
       : st.state === "training" ? `Training on iteration ${st.iteration}` + (stuck ? " failed" : "…")
@@ -219,7 +238,7 @@
       const ta = Object.assign(document.createElement("textarea"), {value: text});
       document.body.appendChild(ta); ta.select(); document.execCommand("copy"); ta.remove();
     }
-    const old = btn.textContent; btn.textContent = "Copied ✓"; setTimeout(() => { btn.textContent = old; }, 1200);
+    const old = btn.textContent; btn.textContent = "Copied"; setTimeout(() => { btn.textContent = old; }, 1200);
   }
 
   // ------------------------------------------------------------------ actions
@@ -232,6 +251,11 @@
   }
   $("btn-iteration").addEventListener("click", (ev) => action(`/api/studies/${S.selected}/iterations`, ev.target));
   $("btn-validation").addEventListener("click", (ev) => action(`/api/studies/${S.selected}/validation`, ev.target));
+  $("cand-all").addEventListener("click", () => {
+    S.allCandidates = !S.allCandidates; S.summaryKey = null;
+    const st = S.studies.find((x) => x.id === S.selected);
+    if (st) renderStudy(st); else refresh();
+  });
   $("btn-retry").addEventListener("click", (ev) => action(`/api/studies/${S.selected}/retry`, ev.target));
 
   async function exportAs(fmt) {
@@ -280,7 +304,6 @@
 
   function wText(name, v) {
     const u = PARAMS[name] ? PARAMS[name][2] : "";
-    if (name === "w_accW") return `${(v / Math.PI).toFixed(2)}π rad/s² (${v.toFixed(2)})`;
     return `${v.toFixed(2)}${u ? " " + u : ""}`;
   }
 
@@ -325,10 +348,16 @@
       grid.appendChild(div);
     });
 
-    $("cand-count").textContent = `(${sm.candidates.length}, highest μ first)`;
+    // The table lists the top rows (the charts above show every candidate); "Show all" lists the rest.
+    const shown = S.allCandidates ? sm.candidates : sm.candidates.slice(0, TOP_CANDIDATES);
+    $("cand-count").textContent = shown.length < sm.candidates.length
+      ? `(top ${shown.length} of ${sm.candidates.length}, highest μ first)` : `(${sm.candidates.length}, highest μ first)`;
+    const more = $("cand-all");
+    more.hidden = sm.candidates.length <= TOP_CANDIDATES;
+    more.textContent = S.allCandidates ? `Show the top ${TOP_CANDIDATES}` : `Show all ${sm.candidates.length}`;
     $("cand-head").innerHTML = "<tr><th class=num>#</th>" + names.map((n) => `<th class=num>${n.replace("w_", "")}</th>`).join("") +
       "<th class='num greek'>μ ± σ</th><th class=num title='votes on pairs with this w (rendered pairs not yet voted on in brackets)'>judged</th></tr>";
-    $("cand-body").innerHTML = sm.candidates.map((c, j) => `<tr${isBest(c.w) ? ' style="background:#fef2f2"' : ""}><td class=num>${j + 1}</td>` +
+    $("cand-body").innerHTML = shown.map((c, j) => `<tr${isBest(c.w) ? ' style="background:#fef2f2"' : ""}><td class=num>${j + 1}</td>` +
       c.w.map((x) => `<td class=num>${x.toFixed(2)}</td>`).join("") +
       `<td class=num>${c.mu.toFixed(3)} ± ${c.sigma.toFixed(3)}</td><td class=num>${c.times_judged}${c.times_queried > c.times_judged ? ` (+${c.times_queried - c.times_judged})` : ""}</td></tr>`).join("");
   }

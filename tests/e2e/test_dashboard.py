@@ -173,3 +173,75 @@ def test_a_study_without_validation_and_a_link_to_no_study(browser, tmp_path):
         assert api_errors == []
     finally:
         srv.stop()
+
+
+def test_the_last_step_offers_the_validation(browser, tmp_path, artifacts):
+    """Issue 33: once the iterations are done, "Start validation" is the blue button (it was the
+    white one beside a blue, disabled "All iterations done"); the status line names no next pairs
+    that will never come; the candidates heading counts the rows the table shows; w_accW reads as
+    the other rates do; the job's status icon is the page's own, not an emoji glyph."""
+    import re
+
+    from playwright.sync_api import expect
+
+    srv = ViewerServer(tmp_path, {"PREFNAV_CONTROLLER": "scripted"}).start()
+    try:
+        made = create_study(srv.url, ["ann", "ben"], iterations=1, pairs_per_participant=8,
+                            validation_per_participant=1, auto_advance=True, optimizer=E2E_OPTIMIZER)
+        sid = made["id"]
+        tokens = [p["token"] for p in made["participants"]]
+        wait_for(srv.url, sid, lambda s: s["state"] == "collecting")  # the round opens by itself
+        run_bots(srv.url, tokens, "cafe", study=sid, until="round", echo=lambda s: None)
+        wait_for(srv.url, sid, lambda s: s["next_action"] == "start_validation")
+        ctx = browser.new_context(viewport={"width": 1440, "height": 1000})
+        page = ctx.new_page()
+        page.goto(f"{srv.url}/dashboard?study={sid}")
+        page.fill("#token", ADMIN)
+        page.click("#login-form button")
+        bi, bv = page.locator("#btn-iteration"), page.locator("#btn-validation")
+        expect(bv).to_have_text("Start validation", timeout=20_000)
+        expect(bv).to_be_enabled()
+        expect(bv).to_have_class(re.compile(r"\bprimary\b"))
+        expect(bi).to_have_text("All iterations done")
+        expect(bi).to_be_disabled()
+        expect(bi).not_to_have_class(re.compile(r"\bprimary\b"))
+
+        job = page.locator("#s-job")
+        expect(job).to_have_text("Done: training the utility net on iteration 1's votes.")
+        expect(job.locator(".icon.icon-done")).to_have_count(1)
+
+        expect(page.locator("#results")).to_be_visible(timeout=20_000)
+        count = page.locator("#cand-count").inner_text()
+        rows = page.locator("#cand-body tr")
+        n_rows = rows.count()
+        total = int(re.search(r"(\d+), highest", count).group(1))
+        assert total > 10, count  # enough candidates that the table cannot show them all at once
+        assert count == f"(top {n_rows} of {total}, highest μ first)", (count, n_rows)
+        box = page.locator("#cand-body").locator("xpath=ancestor::div[contains(@class,'scroll')]")
+        assert box.evaluate("e => e.scrollHeight <= e.clientHeight + 1"), "the heading's rows do not all show"
+        page.locator("#cand-all").click()
+        expect(page.locator("#cand-count")).to_have_text(f"({total}, highest μ first)")
+        expect(rows).to_have_count(total)
+
+        acc_w = page.locator("#w-best dt", has_text="w_accW").locator("xpath=following-sibling::dd[1]")
+        expect(acc_w).to_have_text(re.compile(r"^\d+\.\d\d rad/s²$"))
+        page.screenshot(path=str(artifacts / "dashboard-6-validation-next.png"), full_page=True)
+
+        bv.click()
+        expect(bv).to_have_text(re.compile("Validation (is rendering…|running)"), timeout=20_000)
+        expect(bv).not_to_have_class(re.compile(r"\bprimary\b"))
+        ctx.close()
+    finally:
+        srv.stop()
+
+
+def test_the_dashboard_draws_no_emoji():
+    """Its text glyphs render in any font: no emoji or pictographs in the page or its script."""
+    import re
+    from pathlib import Path
+
+    front = Path(__file__).resolve().parents[2] / "frontend"
+    pictographs = re.compile("[\u2300-\u23ff\u2600-\u27bf\U0001f000-\U0001faff]")
+    for f in (front / "dashboard.html", front / "static" / "dashboard.js"):
+        found = pictographs.findall(f.read_text())
+        assert not found, f"{f.name}: {found}"
