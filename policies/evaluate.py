@@ -24,9 +24,13 @@ from sim.trajectory import summary
 from sim.version import source_digest
 
 N_AGENTS, STEPS = 5, 500
-EVAL_SEED = 2020  #: env seed of every evaluation rollout
+EVAL_SEED = 2020  #: env seed of every evaluation rollout (but the second set's and the study setting's)
 RANDOM_W_SEED = 7  #: the 20 random w of the adaptation table
 N_RANDOM_W = 20
+#: A second, different set of random w and env seed, so that one draw cannot carry the targets.
+RANDOM_W_SEED_2, EVAL_SEED_2 = 8, 2021
+#: The study's own setting (SPEC §9): the cafe with 10 agents, its own random w and env seed.
+STUDY_LAYOUT, STUDY_AGENTS, N_STUDY_W, STUDY_W_SEED, STUDY_SEED = "cafe", 10, 20, 9, 2022
 #: The speed sweep: w_maxV on a grid, one line per Table II reward part, the other motion
 #: numbers at Table II's mid. With the penalties held fixed it shows whether speed follows
 #: w_maxV at all, which the 20 random w (penalties varying too) cannot separate.
@@ -40,7 +44,9 @@ ALONE_COLUMNS = ["mean_speed", "waypoints_per_agent", "stops_per_agent", "score"
 #: The policy issue's acceptance targets (``criteria`` checks them; the report lists each).
 MIN_WINS = 7  #: of the 9 Table III cells, in each environment
 MAX_COLLISIONS = 0.1  #: per agent per 500 steps, at every baseline w in every environment
-SPEARMAN_TARGETS = {"maxV_vs_speed": 0.9, "maxW_vs_abs_angular": 0.7, "socialLimit_vs_t_social": 0.5}
+SPEARMAN_TARGETS = {"maxV_vs_speed": 0.9, "maxW_vs_abs_angular": 0.8, "socialLimit_vs_t_social": 0.6}
+STUDY_SPEARMAN_TARGET = 0.8  #: Spearman(w_maxV, mean speed) in the study setting
+WITHIN_FIXED = 0.05  #: the adaptable policy is "competitive" with a fixed-w one within 5 % of its score
 ADAPT_COLUMNS = ["mean_speed", "mean_abs_angular", "waypoints_per_agent", "stops_per_agent",
                  "collisions_per_agent", "mean_t_social", "min_t_social"]
 
@@ -58,6 +64,11 @@ class Evaluation:
     steps: int = STEPS  #: steps per rollout (fewer only in tests)
     #: ``sim.version.source_digest()`` of the simulator the rollouts ran on (None: not recorded)
     simulator: str | None = None
+    #: the same measures for the scripted controller and on the second set of random w:
+    #: "scripted" (first set), "second" and "scripted_second": each the correlations dict
+    reference: dict = field(default_factory=dict)
+    #: the study setting: "policy"/"scripted" -> rows of w and measured columns (cafe, 10 agents)
+    study: dict = field(default_factory=dict)
 
     @classmethod
     def from_doc(cls, doc: dict, source: str = "evaluation.json") -> "Evaluation":
@@ -70,7 +81,8 @@ class Evaluation:
         """
         if not isinstance(doc, dict):
             raise ValueError(f"{source} holds no evaluation (a JSON {type(doc).__name__}, not an object)")
-        missing = [k for k in ("table3", "collisions", "adaptation", "correlations", "speed_sweep", "alone")
+        missing = [k for k in ("table3", "collisions", "adaptation", "correlations", "speed_sweep", "alone",
+                               "reference", "study")
                    if not doc.get(k)]
         missing += [f"correlations.{k}" for k in (*SPEARMAN_TARGETS, "maxV_vs_speed_fixed_reward", "n_social_w")
                     if k not in (doc.get("correlations") or {})]
@@ -79,7 +91,8 @@ class Evaluation:
                              "run the evaluation again")
         return cls(table3=doc["table3"], collisions=doc["collisions"], adaptation=doc["adaptation"],
                    correlations=doc["correlations"], sweep=doc["speed_sweep"], fixed_w=doc.get("fixed_w", {}),
-                   alone=doc["alone"], steps=doc.get("steps", STEPS), simulator=doc.get("simulator"))
+                   alone=doc["alone"], steps=doc.get("steps", STEPS), simulator=doc.get("simulator"),
+                   reference=doc["reference"], study=doc["study"])
 
 
 def sweep_params() -> tuple[list[str], np.ndarray]:
@@ -108,8 +121,57 @@ def alone_params() -> tuple[list[dict], np.ndarray]:
     return labels, np.stack(rows)
 
 
-def _run(world, controller, W, steps=STEPS, n_agents=N_AGENTS):
-    return [summary(t) for t in rollout(world, controller, W, n_agents=n_agents, steps=steps, seed=EVAL_SEED)]
+def _run(world, controller, W, steps=STEPS, n_agents=N_AGENTS, seed=EVAL_SEED):
+    return [summary(t) for t in rollout(world, controller, W, n_agents=n_agents, steps=steps, seed=seed)]
+
+
+def _rows(W, per_env: list[list[dict]], prefix: str) -> list[dict]:
+    """One row per w: the w and each measured column, averaged over the environments (the
+    smallest ``min_t_social``)."""
+    rows = []
+    for k, w in enumerate(W):
+        row = {"w_name": f"{prefix}_{k:02d}", **{n: float(v) for n, v in zip(P.NAMES, w)}}
+        for col in ADAPT_COLUMNS:
+            vals = [env_rows[k][col] for env_rows in per_env]
+            row[col] = float(np.min(vals) if col == "min_t_social" else np.mean(vals))
+        rows.append(row)
+    return rows
+
+
+def adaptation_correlations(rows: list[dict]) -> dict:
+    """The three Spearman correlations of the targets over rows of random w (socialLimit among
+    the w with w_social < -0.5 only: below that the social term hardly matters)."""
+    def rho(x, y):
+        return float(spearmanr(x, y)[0]) if len(x) > 2 and np.ptp(x) > 0 and np.ptp(y) > 0 else float("nan")
+
+    social = [r for r in rows if r["w_social"] < -0.5]
+    return {"maxV_vs_speed": rho([r["w_maxV"] for r in rows], [r["mean_speed"] for r in rows]),
+            "maxW_vs_abs_angular": rho([r["w_maxW"] for r in rows], [r["mean_abs_angular"] for r in rows]),
+            "socialLimit_vs_t_social": rho([r["w_socialLimit"] for r in social], [r["mean_t_social"] for r in social]),
+            "n_social_w": len(social)}
+
+
+def study_setting(policy, steps: int = STEPS) -> dict:
+    """The study's setting: the cafe with 10 agents, ``N_STUDY_W`` random w, policy and scripted."""
+    world = World.named(STUDY_LAYOUT)
+    W = P.sample(np.random.default_rng(STUDY_W_SEED), N_STUDY_W)
+    out = {}
+    for name, ctl in (("policy", policy), ("scripted", ScriptedController())):
+        out[name] = _rows(W, [_run(world, ctl, W, steps, n_agents=STUDY_AGENTS, seed=STUDY_SEED)], "study")
+    return out
+
+
+def study_figures(study: dict) -> dict:
+    """Spearman(w_maxV, mean speed), the speed range and the stops of each controller in the study setting."""
+    out = {}
+    for name, rows in study.items():
+        speeds = [r["mean_speed"] for r in rows]
+        out[name] = {"maxV_vs_speed": adaptation_correlations(rows)["maxV_vs_speed"],
+                     "speed_min": float(min(speeds)), "speed_max": float(max(speeds)),
+                     "stops_per_agent_min": float(min(r["stops_per_agent"] for r in rows)),
+                     "stops_per_agent_max": float(max(r["stops_per_agent"] for r in rows)),
+                     "max_collisions_per_agent": float(max(r["collisions_per_agent"] for r in rows))}
+    return out
 
 
 def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps: int = STEPS) -> Evaluation:
@@ -124,21 +186,29 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
     names = list(P.BASELINES)
     W_base = np.stack([P.BASELINES[n] for n in names])
     W_rand = P.sample(np.random.default_rng(RANDOM_W_SEED), N_RANDOM_W)
+    W_rand2 = P.sample(np.random.default_rng(RANDOM_W_SEED_2), N_RANDOM_W)
     W_all = np.concatenate([W_base, W_rand])
     sweep_parts, W_sweep = sweep_params()
     table3, collisions, fixed_w = {}, {}, {}
-    per_env, sweep_env, alone_env = [], [], []
+    per_env, sweep_env, alone_env, second_env, scr_rand_env, scr_second_env = [], [], [], [], [], []
     alone_labels, W_alone = alone_params()
     scripted = ScriptedController()
     for env_name in envs:
         world = World.named(env_name)
         pol = _run(world, policy, np.concatenate([W_all, W_sweep]), steps)
         pol, pol_sweep = pol[:len(W_all)], pol[len(W_all):]
-        scr = _run(world, scripted, np.concatenate([W_base, W_sweep]), steps)
-        scr, scr_sweep = scr[:len(W_base)], scr[len(W_base):]
+        scr = _run(world, scripted, np.concatenate([W_base, W_sweep, W_rand]), steps)
+        scr, scr_sweep, scr_rand = scr[:len(W_base)], scr[len(W_base):len(W_base) + len(W_sweep)], scr[len(W_base) + len(W_sweep):]
+        second = _run(world, policy, W_rand2, steps, seed=EVAL_SEED_2)
+        second_env.append(second)
+        scr_rand_env.append(scr_rand)
+        scr_second_env.append(_run(world, scripted, W_rand2, steps, seed=EVAL_SEED_2))
         table3[env_name] = {"policy": {n: s["score"] for n, s in zip(names, pol)},
                             "scripted": {n: s["score"] for n, s in zip(names, scr)}}
+        # every evaluated w counts for the collision limit: the baselines and both random sets
         collisions[env_name] = {n: s["collisions_per_agent"] for n, s in zip(names, pol)}
+        collisions[env_name].update({f"random_{k:02d}": s["collisions_per_agent"] for k, s in enumerate(pol[len(names):])})
+        collisions[env_name].update({f"second_{k:02d}": s["collisions_per_agent"] for k, s in enumerate(second)})
         if fixed:
             fixed_w[env_name] = {}
         for f, name in zip(fixed, fixed_names):
@@ -161,14 +231,10 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
             row[col] = float(np.min(vals) if col == "min_t_social" else np.mean(vals))
         rows.append(row)
     rand = rows[len(names):]
-    social = [r for r in rand if r["w_social"] < -0.5]
-    corr = {
-        "maxV_vs_speed": float(spearmanr([r["w_maxV"] for r in rand], [r["mean_speed"] for r in rand])[0]),
-        "maxW_vs_abs_angular": float(spearmanr([r["w_maxW"] for r in rand], [r["mean_abs_angular"] for r in rand])[0]),
-        "socialLimit_vs_t_social": float(spearmanr([r["w_socialLimit"] for r in social],
-                                                   [r["mean_t_social"] for r in social])[0]) if len(social) > 2 else float("nan"),
-        "n_social_w": len(social),
-    }
+    corr = adaptation_correlations(rand)
+    reference = {"scripted": adaptation_correlations(_rows(W_rand, scr_rand_env, "random")),
+                 "second": adaptation_correlations(_rows(W_rand2, second_env, "second")),
+                 "scripted_second": adaptation_correlations(_rows(W_rand2, scr_second_env, "second"))}
     sweep = []
     for ctl in ("policy", "scripted"):
         for k, (part, w) in enumerate(zip(sweep_parts, W_sweep)):
@@ -183,7 +249,10 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
     corr["maxV_vs_speed_fixed_reward"] = along
     alone = [{"controller": ctl, **lab, **{c: float(np.mean([e[ctl][k][c] for e in alone_env])) for c in ALONE_COLUMNS}}
              for ctl in ("policy", "scripted") for k, lab in enumerate(alone_labels)]
-    return Evaluation(table3, collisions, rows, corr, sweep, fixed_w, alone, steps, source_digest())
+    study = study_setting(policy, steps)
+    for k, r in enumerate(study["policy"]):
+        collisions.setdefault(STUDY_LAYOUT + " (10 agents)", {})[f"study_{k:02d}"] = r["collisions_per_agent"]
+    return Evaluation(table3, collisions, rows, corr, sweep, fixed_w, alone, steps, source_digest(), reference, study)
 
 
 def speed_confounds(adaptation: list[dict]) -> dict:
@@ -216,7 +285,7 @@ def wins(ev: Evaluation) -> dict[str, int]:
 
 
 def max_collisions(ev: Evaluation) -> tuple[float, str]:
-    """``(collisions per agent, "baseline, environment")`` of the policy's worst baseline cell
+    """``(collisions per agent, "w, environment")`` of the policy's worst cell over every evaluated w
     (where: "" when no cell has any)."""
     worst, env, name = max((c, env, n) for env, by_w in ev.collisions.items() for n, c in by_w.items())
     return worst, (f"{name}, {env}" if worst > 0 else "")
@@ -234,10 +303,29 @@ def criteria(ev: Evaluation) -> list[dict]:
     worst, where = max_collisions(ev)
     rows.append({"name": "max collisions per agent", "value": worst, "target": f"<= {MAX_COLLISIONS}",
                  "met": worst <= MAX_COLLISIONS, "where": where})
-    for key, target in SPEARMAN_TARGETS.items():
-        value = ev.correlations[key]
-        rows.append({"name": f"Spearman {key}", "value": value, "target": f">= {target}",
-                     "met": bool(np.isfinite(value) and value >= target), "where": ""})
+    for label, corr in (("", ev.correlations), (", second set", ev.reference.get("second", {}))):
+        for key, target in SPEARMAN_TARGETS.items():
+            value = corr.get(key, float("nan"))
+            rows.append({"name": f"Spearman {key}{label}", "value": value, "target": f">= {target}",
+                         "met": bool(np.isfinite(value) and value >= target), "where": ""})
+    if ev.study:
+        f = study_figures(ev.study)
+        pol, scr = f["policy"], f["scripted"]
+        rows.append({"name": "Spearman maxV_vs_speed, study setting", "value": pol["maxV_vs_speed"],
+                     "target": f">= {STUDY_SPEARMAN_TARGET}", "where": f"{STUDY_LAYOUT}, {STUDY_AGENTS} agents",
+                     "met": bool(np.isfinite(pol["maxV_vs_speed"]) and pol["maxV_vs_speed"] >= STUDY_SPEARMAN_TARGET)})
+        rows.append({"name": "mean speed range, study setting", "value": round(pol["speed_max"] - pol["speed_min"], 3),
+                     "target": f"> scripted's {scr['speed_max'] - scr['speed_min']:.3f} "
+                               f"({scr['speed_min']:.2f}-{scr['speed_max']:.2f} m/s)",
+                     "where": f"{pol['speed_min']:.2f}-{pol['speed_max']:.2f} m/s",
+                     "met": pol["speed_max"] - pol["speed_min"] > scr["speed_max"] - scr["speed_min"]})
+    names = sorted({n for by_w in ev.fixed_w.values() for n in by_w})
+    for name in names:
+        cells = [(env, by_w[name]) for env, by_w in ev.fixed_w.items() if name in by_w]
+        short = [env for env, r in cells if r["adaptable"] < r["fixed"] - WITHIN_FIXED * abs(r["fixed"])]
+        rows.append({"name": f"competitive with fixed-w {name}", "value": len(cells) - len(short),
+                     "target": f"within {WITHIN_FIXED:.0%} in all {len(cells)}", "met": not short,
+                     "where": ("short in " + ", ".join(short)) if short else ""})
     return rows
 
 
@@ -277,7 +365,7 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
         cells = [f"{'**' if t['policy'][n] > t['scripted'][n] else ''}{t['policy'][n]:.1f}"
                  f"{'**' if t['policy'][n] > t['scripted'][n] else ''} / {t['scripted'][n]:.1f}" for n in names]
         lines.append(f"| {env} | " + " | ".join(cells) + f" | {w[env]}/9 |")
-    lines += ["", f"Largest collisions per agent per {ev.steps} steps at a baseline w (policy): {max_coll:.2f}"
+    lines += ["", f"Largest collisions per agent per {ev.steps} steps at an evaluated w (policy): {max_coll:.2f}"
               + (f" ({coll_where}; the adaptation table below averages the environments)" if coll_where else ""), "",
               "## Adaptation: measured behaviour against w (mean over the four environments)", "",
               "| w | " + " | ".join(["maxV", "maxW", "socialLimit", "social"] + ADAPT_COLUMNS) + " |",
@@ -287,12 +375,30 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
                      + " | ".join(f"{r[c]:.2f}" for c in ADAPT_COLUMNS) + " |")
     c = ev.correlations
     conf = speed_confounds(ev.adaptation)
-    lines += ["", "## Spearman correlations over the 20 random w", "",
-              f"- w_maxV vs mean speed: {c['maxV_vs_speed']:.3f} (target >= {SPEARMAN_TARGETS['maxV_vs_speed']})",
-              f"- w_maxW vs mean |omega|: {c['maxW_vs_abs_angular']:.3f} "
-              f"(target >= {SPEARMAN_TARGETS['maxW_vs_abs_angular']})",
-              f"- w_socialLimit vs mean t_social, {c['n_social_w']} w with w_social < -0.5: "
-              f"{c['socialLimit_vs_t_social']:.3f} (target >= {SPEARMAN_TARGETS['socialLimit_vs_t_social']})", "",
+    ref = ev.reference
+    lines += ["", f"## Spearman correlations over the 20 random w (seed {RANDOM_W_SEED}, env seed {EVAL_SEED}) and a second set "
+              f"(seed {RANDOM_W_SEED_2}, env seed {EVAL_SEED_2})", "",
+              "The scripted controller's values are the attainable reference.", "",
+              "| correlation | target | policy | scripted | policy, second set | scripted, second set |",
+              "|---|---|---|---|---|---|"]
+    for key, label in (("maxV_vs_speed", "w_maxV vs mean speed"), ("maxW_vs_abs_angular", "w_maxW vs mean |omega|"),
+                       ("socialLimit_vs_t_social", "w_socialLimit vs mean t_social (w_social < -0.5)")):
+        vals = [c.get(key), ref.get("scripted", {}).get(key), ref.get("second", {}).get(key),
+                ref.get("scripted_second", {}).get(key)]
+        lines.append(f"| {label} | >= {SPEARMAN_TARGETS[key]} | " + " | ".join(_cell(v) for v in vals) + " |")
+    lines += [""]
+    if ev.study:
+        f = study_figures(ev.study)
+        lines += [f"## The study setting: {STUDY_LAYOUT}, {STUDY_AGENTS} agents, {N_STUDY_W} random w (seed {STUDY_W_SEED}, "
+                  f"env seed {STUDY_SEED})", "",
+                  "| controller | Spearman(w_maxV, mean speed) | mean speeds (m/s) | stops per agent | max collisions per agent |",
+                  "|---|---|---|---|---|"]
+        for name in ("policy", "scripted"):
+            g = f[name]
+            lines.append(f"| {name} | {_cell(g['maxV_vs_speed'])} | {g['speed_min']:.2f}-{g['speed_max']:.2f} | "
+                         f"{g['stops_per_agent_min']:.0f}-{g['stops_per_agent_max']:.0f} | {g['max_collisions_per_agent']:.2f} |")
+        lines += [""]
+    lines += [
               "What the mean speed follows over the same 20 w (not targets): "
               f"w_social {_cell(conf['social_vs_speed'])} (positive: faster where w_social is nearer 0); "
               f"w_maxV among the {conf['n_weak_social']} w with w_social >= -0.5 "
@@ -316,6 +422,7 @@ def write_report(ev: Evaluation, out: Path, title: str = "adaptable policy") -> 
               + ", ".join(f"reward {p} " + ("— (constant speed)" if fixed[p] is None else f"{fixed[p]:.3f}")
                           for p in SWEEP_REWARD_PARTS), ""]
     doc = {"title": title, "steps": ev.steps, "simulator": ev.simulator, "criteria": crit, "table3": ev.table3, "wins": w, "collisions": ev.collisions, "correlations": c,
+           "reference": ev.reference, "study": ev.study,
            "speed_confounds": conf, "adaptation": ev.adaptation, "speed_sweep": ev.sweep, "alone": ev.alone}
     lines += _alone_section(ev)
     _write_rows(out / "alone.csv", ev.alone)

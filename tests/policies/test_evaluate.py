@@ -183,7 +183,11 @@ def test_criteria_count_the_issue_targets_by_hand(short_evaluation):
             "socialLimit_vs_t_social": float("nan")}
     rows = criteria(_with(short_evaluation, table3=table3, collisions=collisions, correlations=corr))
     by = {r["name"]: r for r in rows}
-    assert [r["met"] for r in rows] == [True, False, False, False, True, True, False, False]
+    assert [r["met"] for r in rows[:8]] == [True, False, False, False, True, True, False, False]
+    assert [r["name"] for r in rows[8:]] == [f"Spearman {k}, second set" for k in
+                                             ("maxV_vs_speed", "maxW_vs_abs_angular", "socialLimit_vs_t_social")] + [
+        "Spearman maxV_vs_speed, study setting", "mean speed range, study setting"]
+    assert rows[-1]["met"] is False  # the same controller on both sides spans no wider a range than itself
     assert by["Table III wins, cafe"]["value"] == 6
     assert by["Table III wins, mixed"]["where"] == "not evaluated"  # a missing layout is not met
     assert by["max collisions per agent"]["value"] == 0.1 and by["max collisions per agent"]["where"] == "max_mid, cafe"
@@ -197,10 +201,15 @@ def test_report_only_rebuilds_the_same_report_from_its_json(short_evaluation, tm
 
     from prefnav_cli.main import app
 
+    from policies.evaluate import criteria
+
     write_report(short_evaluation, tmp_path, title="scripted")
     md = (tmp_path / "evaluation.md").read_text()
+    crit = criteria(short_evaluation)
+    met = sum(c["met"] for c in crit)
     # the same controller on both sides wins nothing; it never collides in 40 steps and follows w_maxV
-    assert "## Acceptance targets: 2 of 8 met" in md and "| max collisions per agent | 0.000 | <= 0.1 | yes |" in md
+    assert f"## Acceptance targets: {met} of {len(crit)} met" in md and "| max collisions per agent | 0.000 | <= 0.1 | yes |" in md
+    assert "| w_maxV vs mean speed | >= 0.9 |" in md and "## The study setting: cafe, 10 agents" in md
     assert "| Table III wins, cafe (not evaluated) | — | >= 7/9 | no |" in md
     assert f"simulator `{source_digest()}`" in md
     assert "per agent per 40 steps" in md  # the budget the rollouts had, not the default
@@ -208,7 +217,7 @@ def test_report_only_rebuilds_the_same_report_from_its_json(short_evaluation, tm
     res = CliRunner().invoke(app, ["evaluate", "--out", str(tmp_path), "--report-only"])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "evaluation.md").read_text() == md
-    assert "acceptance targets met: 2 of 8; missed: Table III wins, structured;" in res.output
+    assert f"acceptance targets met: {met} of {len(crit)}; missed: Table III wins, structured;" in res.output
     res = CliRunner().invoke(app, ["evaluate", "--out", str(tmp_path / "none"), "--report-only"])
     assert res.exit_code == 2 and "cannot rebuild" in res.output and not (tmp_path / "none").exists()
     res = CliRunner().invoke(app, ["evaluate", "--out", str(tmp_path), "--report-only", "--policy", "x.pt"])
