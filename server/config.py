@@ -91,6 +91,15 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(
         262_144, ge=1024, description="The largest request body taken, in bytes; a larger one is answered 413 "
                                       "before it is read (the largest valid body, a study of 100 participants, is ~15 kB).")
+    request_timeout_s: float = Field(
+        5.0, gt=0, le=300, description="A connection that has not sent a whole request (head and body) this many seconds "
+                                       "after it opened, or after the request's first byte, is closed.")
+    keep_alive_s: int = Field(5, ge=1, le=300, description="An idle connection is closed this many seconds after its last answer.")
+    max_connections: int = Field(
+        512, ge=1, le=100_000, description="Open connections to the API port at most; one more is answered 503 and closed "
+                                           "(keep it under the open-file limit, `ulimit -n`, less ~100 for the database and the viewer).")
+    max_header_bytes: int = Field(16_384, ge=1024, le=1_048_576,
+                                  description="The largest request head (request line and headers); a larger one is answered 431.")
 
     @field_validator("controller")
     @classmethod

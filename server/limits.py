@@ -51,3 +51,113 @@ class BodyLimit:
             return message
 
         await self.app(scope, counted, send)
+
+
+# ---------------------------------------------------------------- connections
+
+#: Written to a connection over the cap, which is then closed: it costs one file descriptor
+#: for no longer than this takes.
+_BUSY = (b"HTTP/1.1 503 Service Unavailable\r\nConnection: close\r\nContent-Type: text/plain\r\n"
+         b"Content-Length: 33\r\nRetry-After: 5\r\n\r\ntoo many connections; retry later")
+_HEAD_TOO_LARGE = (b"HTTP/1.1 431 Request Header Fields Too Large\r\nConnection: close\r\n"
+                   b"Content-Type: text/plain\r\nContent-Length: 23\r\n\r\nrequest head is too big")
+
+
+class _Guarded:
+    """Mixed into uvicorn's HTTP protocol: uvicorn closes a connection only when it is idle
+    *after* a response (``timeout_keep_alive``); one that never sends a request, or trickles
+    its headers, was kept forever, and 1100 of them used up the server's file descriptors.
+
+    - a request (head and body) must arrive whole within ``request_timeout_s`` of its first
+      byte (of the connection's start, for the first request), or the connection is closed;
+    - a request head over ``max_header_bytes`` is answered 431 and closed (httptools, unlike
+      h11, has no bound of its own);
+    - beyond ``max_connections`` open connections a new one is answered 503 and closed.
+    """
+
+    request_timeout_s: float = 5.0
+    max_header_bytes: int = 16_384
+    max_connections: int = 512
+
+    def connection_made(self, transport) -> None:
+        super().connection_made(transport)
+        self._guard = None
+        self._head_bytes = 0
+        if len(self.connections) > self.max_connections:
+            transport.write(_BUSY)
+            transport.close()
+            return
+        self._arm()
+
+    def data_received(self, data: bytes) -> None:
+        if self._waiting_for_head():
+            end = data.find(b"\r\n\r\n")
+            self._head_bytes += len(data) if end < 0 else end
+            if self._head_bytes > self.max_header_bytes:
+                self._cancel()
+                self.transport.write(_HEAD_TOO_LARGE)
+                self.transport.close()
+                return
+            self._arm()  # only if not armed: the time runs from the request's first byte
+        super().data_received(data)
+        if self._waiting_for_client():
+            self._arm()
+        else:
+            self._cancel()
+            self._head_bytes = 0
+
+    def connection_lost(self, exc) -> None:
+        self._cancel()
+        super().connection_lost(exc)
+
+    def handle_websocket_upgrade(self) -> None:
+        self._cancel()  # the websocket protocol takes the transport over
+        super().handle_websocket_upgrade()
+
+    def _waiting_for_head(self) -> bool:
+        return self.cycle is None or self.cycle.response_complete
+
+    def _waiting_for_client(self) -> bool:
+        """A request is still being sent: its head, or (answered or not) its body."""
+        return self._waiting_for_head() or self.cycle.more_body
+
+    def _arm(self) -> None:
+        if getattr(self, "_guard", None) is None:
+            self._guard = self.loop.call_later(self.request_timeout_s, self._expired)
+
+    def _cancel(self) -> None:
+        if getattr(self, "_guard", None) is not None:
+            self._guard.cancel()
+            self._guard = None
+
+    def _expired(self) -> None:
+        self._guard = None
+        if self.transport.is_closing():
+            return
+        if self.cycle is not None and not self.cycle.response_complete and not self.cycle.more_body:
+            return  # the request is whole and the app is answering it: not the client's time
+        self.transport.close()
+
+
+def guarded_protocol(settings):
+    """uvicorn's HTTP protocol (httptools when installed, as uvicorn's "auto" picks) with the
+    bounds of ``settings``."""
+    try:
+        from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol as Base
+    except ImportError:
+        from uvicorn.protocols.http.h11_impl import H11Protocol as Base
+    return type("GuardedHTTP", (_Guarded, Base), {
+        "request_timeout_s": settings.request_timeout_s, "max_header_bytes": settings.max_header_bytes,
+        "max_connections": settings.max_connections})
+
+
+def uvicorn_options(settings) -> dict:
+    """What ``uvicorn.run`` needs, beside host and port, to bound what idle or slow clients hold."""
+    return {
+        "http": guarded_protocol(settings),
+        "timeout_keep_alive": settings.keep_alive_s,
+        "h11_max_incomplete_event_size": settings.max_header_bytes,
+        # uvicorn's own cap counts requests in flight too; ours, one above it, refuses the
+        # connection itself (before, uvicorn accepted every connection and answered 503 later).
+        "limit_concurrency": settings.max_connections + 1,
+    }
