@@ -75,6 +75,8 @@ CAMERA_POSITION = (15.5, -8.0, 15.0)  #: before the scene is fitted to the clien
 CAMERA_LOOK_AT = (15.5, 4.4, 0.0)
 CAMERA_DIRECTION = np.array([0.0, -0.56, 0.83]) / math.hypot(0.56, 0.83)  #: from the entrance side, 56° up
 SPEEDS = {"1×": 1.0, "2×": 2.0, "4×": 4.0}
+SPEED_MARK = " ✓"  #: after the chosen speed's button: viser's button group highlights none
+LABEL_GAP_M = 0.6  #: a speed label is dropped while its robot is this close to one whose label shows
 SIDE_COLOR = {"A": (37, 99, 235), "B": (234, 88, 12)}
 SIDE_HEX = {"A": "#2563eb", "B": "#ea580c"}
 STOP_COLOR = (220, 38, 38)
@@ -461,7 +463,7 @@ class StudyViewer:
             g["playback"] = folder
             g["play"] = gui.add_button("Play", icon=_icon("PLAYER_PLAY"), color=(37, 99, 235))
             g["slider"] = gui.add_slider("Time (s)", min=0.0, max=1.0, step=0.15, initial_value=0.0)
-            g["speed"] = gui.add_button_group("Speed: 1×", options=tuple(SPEEDS))
+            g["speed"] = gui.add_button_group("Speed: 1×", options=speed_options("1×"))
             g["clock"] = gui.add_markdown("")
         with gui.add_folder("Your judgement") as folder:
             g["vote_folder"] = folder
@@ -510,10 +512,13 @@ class StudyViewer:
             nxt = svc.next_for(s, p)
             if nxt["status"] != "pair":
                 self._clear_pair(sess)
+                self._hide_loading(sess)
                 sess.mode = nxt["status"]
                 done = nxt["status"] == "done"
                 sess.gui["status"].content = f"### {nxt['title']}" + self._saved_line(sess)
-                self._set_visible(sess, False, nxt["message"] + ("" if done else "\n\nYou can keep this page open."))
+                # The heading says the title already ("Done, thank you!" read twice).
+                message = nxt["message"].removeprefix(nxt["title"]).lstrip() or nxt["message"]
+                self._set_visible(sess, False, message + ("" if done else "\n\nYou can keep this page open."))
                 # A page opened before any pair (or after the last) shows the study's layout,
                 # both sides empty, rather than a blank canvas; after a pair its scene stays.
                 # (Checked first: a waiting page polls, and only its first poll needs the study.)
@@ -575,7 +580,28 @@ class StudyViewer:
         sess.pair = None
         sess.playing = False
 
+    def _show_loading(self, sess: ClientSession) -> None:
+        """Between a vote and the next pair: a word over the empty cafes, not just empty cafes."""
+        if "loading" in sess.scene or "fit_box" not in sess.scene:
+            return
+        x0, y0, x1, y1 = sess.scene["fit_box"]
+        sess.scene["loading"] = sess.client.scene.add_label(
+            "/loading", "Loading the next pair …", position=((x0 + x1) / 2, (y0 + y1) / 2, 1.5),
+            anchor="center", font_screen_scale=1.6)
+
+    def _hide_loading(self, sess: ClientSession) -> None:
+        h = sess.scene.pop("loading", None)
+        if h is not None:
+            h.remove()
+
     def _show_pair(self, sess: ClientSession, pair: PairData, progress: PairProgress) -> None:
+        # One atomic update: the browser never draws the half-built pair (empty cafes under the
+        # new heading, plot titles wrapping in a folder whose plots have not come yet).
+        with sess.client.atomic():
+            self._build_pair(sess, pair, progress)
+
+    def _build_pair(self, sess: ClientSession, pair: PairData, progress: PairProgress) -> None:
+        self._hide_loading(sess)
         self._clear_pair(sess)
         sess.pair, sess.progress = pair, progress
         sess.mode = "pair" if pair.query_id is not None else "replay"
@@ -590,6 +616,7 @@ class StudyViewer:
         g["slider"].step = dt
         g["slider"].value = round(sess.step * dt, 2)
         g["speed"].label = f"Speed: {progress.speed}"
+        g["speed"].options = speed_options(progress.speed)
         g["play"].label, g["play"].icon = "Play", _icon("PLAYER_PLAY")
         self._build_static(sess, pair.layout, tuple(pair.sides))
         self._build_dynamic(sess, pair)
@@ -734,8 +761,12 @@ class StudyViewer:
                                ("cum_stop", "Total stops (Σ r_stop)"),
                                ("cum_socialTimeScore", "Total closeness (Σ r_socialTimeScore)")):
                 empty = tuple(np.zeros(1) for _ in range(len(pair.sides) + 1))
-                plots[key] = gui.add_uplot(data=empty, series=tuple(series), title=title, height=130,
-                                           scales={"x": {"time": False, "auto": True}},
+                # The time axis spans the whole run from the start, so it is not zoomed onto the
+                # first points; the top padding keeps the highest tick label inside the plot.
+                plots[key] = gui.add_uplot(data=empty, series=tuple(series), title=title, height=140,
+                                           scales={"x": {"time": False, "auto": False,
+                                                         "range": [0.0, round(pair.steps * pair.dt, 2)]}},
+                                           padding=(12, 8, 0, 0),
                                            legend={"show": False}, cursor={"show": False})
         sess.gui["plots"] = plots
 
@@ -795,8 +826,9 @@ class StudyViewer:
         g["slider"].value = round(sess.step * dt, 2)  # our own updates are ignored by _scrub
         for side, sd in pair.sides.items():
             kk = min(max(k, 0), sd.steps - 1)
+            shown = labels_apart(sess.scene["label_xy"][side], LABEL_GAP_M)
             for i, lab in enumerate(sess.scene["labels"][side]):
-                text = "" if k < 0 else speed_text(float(sd.v[kk, i]))
+                text = "" if k < 0 or not shown[i] else speed_text(float(sd.v[kk, i]))
                 if lab.text != text:
                     lab.text = text
         if pair.query_id is not None and not sess.can_vote and not sess.voting:
@@ -811,13 +843,15 @@ class StudyViewer:
         if pair is None or not sess.gui["plots"]:
             return
         dt = pair.dt
-        k = max(int(round(sess.step)), 1)
-        x = np.arange(1, k + 1, dtype=np.float64) * dt
+        # Step k shows the totals after k steps; step 0 is the start, every total 0 (a first
+        # point at one step in read as "0.0" beside a plot that had moved already).
+        k = int(round(sess.step))
+        x = np.arange(0, k + 1, dtype=np.float64) * dt
         for key, plot in sess.gui["plots"].items():
             ys = []
             for sd in pair.sides.values():
-                y = sd.cum[key][: min(k, sd.steps)]
-                ys.append(np.pad(y, (0, k - len(y)), mode="edge").astype(np.float64))
+                y = np.concatenate([[0.0], sd.cum[key][: min(k, sd.steps)]])
+                ys.append(np.pad(y, (0, k + 1 - len(y)), mode="edge").astype(np.float64))
             plot.data = (x, *ys)
         sess.dirty_plots = False
         sess.last_plots = time.monotonic()
@@ -854,10 +888,12 @@ class StudyViewer:
 
     @_guarded
     def _set_speed(self, sess: ClientSession, value: str) -> None:
+        value = value.removesuffix(SPEED_MARK)  # the chosen button, pressed again
         with sess.lock:
             if value in SPEEDS:
                 sess.progress.speed = value
                 sess.gui["speed"].label = f"Speed: {value}"
+                sess.gui["speed"].options = speed_options(value)
 
     @_guarded
     def _vote(self, sess: ClientSession, choice: str) -> None:
@@ -888,6 +924,7 @@ class StudyViewer:
             with self._lock:
                 self.progress.pop((sess.participant_id, qid), None)
             self._clear_pair(sess)
+            self._show_loading(sess)
             sess.mode = "confirm"
             sess.confirm_until = time.monotonic() + CONFIRM_S
             sess.gui["status"].content = text
@@ -963,3 +1000,19 @@ def _icon(name: str):
     import viser
 
     return getattr(viser.Icon, name)
+
+
+def speed_options(chosen: str) -> tuple[str, ...]:
+    """The speed buttons, the chosen one marked."""
+    return tuple(name + (SPEED_MARK if name == chosen else "") for name in SPEEDS)
+
+
+def labels_apart(xy: np.ndarray, gap: float) -> np.ndarray:
+    """Which of the robots at ``xy`` ``(N, 2)`` keep their speed label: in index order, a robot
+    within ``gap`` of one already labelled goes without (bunched at the counter, labels piled up
+    into an unreadable stack)."""
+    keep = np.zeros(len(xy), dtype=bool)
+    for i in range(len(xy)):
+        kept = xy[keep]
+        keep[i] = not len(kept) or bool(np.min(np.hypot(*(kept - xy[i]).T)) >= gap)
+    return keep
