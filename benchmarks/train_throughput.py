@@ -1,7 +1,8 @@
-"""Training speed: SAC updates/s at the shipped network size, environment steps/s of the
-training environment (E x 10 agents, acting with the policy), updates/s of real training runs
-with the environments stepped in turn or by the collector process (policies.collector), and the
-latency of one batched ``act`` for 20 agents (rendering one pair costs T of these).
+"""Training speed of the shipped settings beside issue 3's design, measured in the same run: SAC
+updates/s (and samples/s) on one core, environment steps/s of the training collector, their
+estimate together; with ``--with-runs`` also updates/s of real training runs with the
+environments stepped in turn or by the collector process; and the latency of one batched ``act``
+for 20 agents (rendering one pair costs T of these).
 
 Medians over repeats; one JSON object per measurement; the latest output is kept in
 benchmarks/results/train_throughput.jsonl. Run it on an otherwise idle machine.
@@ -19,15 +20,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from policies.collector import InlineCollector, n_streams
 from policies.config import TrainConfig
 from policies.networks import Actor
 from policies.policy import Policy
 from policies.replay import SequenceReplay
 from policies.sac import SAC
-from policies.train import train, training_world
+from policies.train import actor_weights, train, training_world
 from sim import params as P
+from sim import privileged
 from sim.bank import World
-from sim.env import NavEnv
 from sim.layout import make_layout
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -71,52 +73,74 @@ def compare_collection(minutes: float = 1.5, repeats: int = 2) -> list[dict]:
              "value": round(process, 2), "windows": len(rates[True]), "speedup": round(process / inline, 2)}]
 
 
-def main(repeats: int = 5) -> list[dict]:
-    cfg = TrainConfig()
-    torch.set_num_threads(cfg.torch_threads)
+def issue3_config() -> TrainConfig:
+    """Issue 3's design: recurrent critics over the observation, no relabelling, uniform w, 10
+    agents everywhere, batch 32 (what a config saved before issue 29's levers means)."""
+    d = TrainConfig().to_dict()
+    for key in TrainConfig._BEFORE_LEVERS:
+        d.pop(key)
+    return TrainConfig.from_dict(d)
+
+
+def update_rate(cfg: TrainConfig, repeats: int) -> float:
+    """Median updates/s of SAC on a replay of random data at ``cfg``'s sizes (relabelling included)."""
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
-    out = []
     sac = SAC(cfg)
-    S = cfg.n_envs * cfg.n_agents
+    S = n_streams(cfg)
     L = cfg.burn_in + cfg.train_len
-    rb = SequenceReplay(500, S, 26, 7, 2, cfg.episode_steps)
+    rb = SequenceReplay(500, S, 26, 7, 2, cfg.episode_steps, priv_dim=privileged.DIM if cfg.privileged_critic else 0)
     for _ in range(200):
-        rb.add(rng.uniform(0, 3, (S, 26)), rng.uniform(-1, 1, (S, 7)), rng.uniform(-1, 1, (S, 2)), rng.normal(size=S))
-    batch = rb.sample(rng, cfg.batch_sequences, L)
+        rb.add(rng.uniform(0, 3, (S, 26)), rng.uniform(-1, 1, (S, 7)), rng.uniform(-1, 1, (S, 2)), rng.normal(size=S),
+               rng.normal(size=S), rng.random(S) < 0.1, rng.uniform(0, 4, S), rng.normal(size=(S, privileged.DIM)))
+
+    def one():
+        b = rb.sample(rng, cfg.batch_sequences, L, cfg.relabel_share)
+        sac.update(b.obs, b.w, b.act, b.rew, b.priv)
+
     for _ in range(3):
-        sac.update(*batch)
-    ups = median_rate(lambda: sac.update(*batch), 10, repeats)
-    out.append({"benchmark": "sac_updates_per_s", "value": round(ups, 2), "batch_sequences": cfg.batch_sequences,
-                "seq_len": L, "gru_hidden": cfg.net.gru_hidden, "torch_threads": cfg.torch_threads})
+        one()
+    return median_rate(one, 10, repeats)
 
+
+def collection_rate(cfg: TrainConfig, world: World, repeats: int) -> float:
+    """Median env steps/s of the training collector (policy sampling, every environment's step and,
+    with the privileged critic, the privileged state)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        weights = actor_weights(Actor(cfg.net))
+    col = InlineCollector(cfg, world, run_seed=0, warmup_steps=0)
+    col.collect(weights, 5)
+    return median_rate(lambda: col.collect(weights, 10), 2, repeats) * 10
+
+
+def main(repeats: int = 5, with_runs: bool = False) -> list[dict]:
+    cfg = TrainConfig()
+    torch.set_num_threads(cfg.torch_threads)
+    out = []
     world = World.build([make_layout("maze", 0), make_layout("room", 0)])
-    env = NavEnv(world, n_envs=cfg.n_envs, n_agents=cfg.n_agents, max_steps=cfg.episode_steps, seed=0,
-                 layout_sampler=lambda r: int(r.integers(len(world))), params_sampler=lambda r, n: P.sample(r, n))
-    obs = env.reset()
-    hidden = torch.zeros(1, S, cfg.net.gru_hidden)
-
-    def env_step():
-        nonlocal obs, hidden
-        with torch.no_grad():
-            w = torch.from_numpy(P.normalize(env.w).reshape(S, 1, 7).astype(np.float32))
-            mu, log_std, hidden = sac.actor(torch.from_numpy(obs.reshape(S, 1, 26)), w, hidden)
-            a = Actor.sample(mu, log_std)[0][:, 0].numpy()
-        obs = env.step(a.reshape(cfg.n_envs, cfg.n_agents, 2)).obs
-
-    for _ in range(5):
-        env_step()
-    sps = median_rate(env_step, 50, repeats)
-    out.append({"benchmark": "env_steps_per_s", "value": round(sps, 2), "agent_steps_per_s": round(sps * S),
-                "n_envs": cfg.n_envs, "n_agents": cfg.n_agents, "includes": "policy sampling + env.step"})
-    cycle = 1.0 / (1.0 / sps / cfg.updates_per_step + 1.0 / ups)
-    out.append({"benchmark": "training_updates_per_s_estimate", "value": round(cycle, 2),
-                "overlapped": round(min(sps * cfg.updates_per_step, ups), 2),
-                "note": f"{cfg.updates_per_step} updates per env step; in turn 1/(1/(sps*ups_per_step) + 1/ups), "
-                        "overlapped (collector process) min(sps*ups_per_step, ups)"})
-
-    out += compare_collection()
-
+    rates = {}
+    for name, c in (("issue 3", issue3_config()), ("shipped settings", cfg)):
+        ups, sps = update_rate(c, repeats), collection_rate(c, world, repeats)
+        rates[name] = ups
+        samples = ups * c.batch_sequences * c.train_len
+        out.append({"benchmark": "sac_updates_per_s", "design": name, "value": round(ups, 2),
+                    "samples_per_s": round(samples), "batch_sequences": c.batch_sequences,
+                    "privileged_critic": c.privileged_critic, "critic_hidden": c.net.critic_hidden,
+                    "relabel_share": c.relabel_share, "torch_threads": c.torch_threads})
+        out.append({"benchmark": "env_steps_per_s", "design": name, "value": round(sps, 2),
+                    "agent_steps_per_s": round(sps * n_streams(c)), "streams": n_streams(c),
+                    "small_crowds": c.small_crowds, "includes": "policy sampling + env.step (+ privileged state)"})
+        # With the collector process the slower side sets the pace: updates_per_step updates per env step.
+        out.append({"benchmark": "training_updates_per_s_estimate", "design": name,
+                    "value": round(min(sps * c.updates_per_step, ups), 2),
+                    "note": "collector process: min(env steps/s * updates_per_step, updates/s)"})
+    out.append({"benchmark": "updates_per_s_ratio", "value": round(rates["shipped settings"] / rates["issue 3"], 2),
+                "note": "shipped settings / issue 3, SAC updates on one core, same run"})
+    if with_runs:
+        out += compare_collection()
+    sac = SAC(cfg)
+    rng = np.random.default_rng(0)
     pol = Policy(sac.actor, cfg.net)
     o20 = rng.uniform(0, 3, (2, 10, 26))
     w20 = np.broadcast_to(P.BASELINES["mid_mid"], (2, 10, 7))
@@ -141,4 +165,6 @@ def main(repeats: int = 5) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(with_runs="--with-runs" in sys.argv[1:])
