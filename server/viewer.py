@@ -22,13 +22,16 @@ from the database (the participant's first unanswered query) and the playback po
 never by client id. Votes go through :func:`server.services.cast_vote` in a database session,
 exactly like ``POST /api/me/votes``, then wake the worker.
 
+Parts: :mod:`server.viewer_geometry` (meshes of a layout and the robot), :mod:`server.viewer_numbers`
+(the panel's numbers, speed texts and buttons, which speed labels show); this module keeps the
+connections, the per-client scene and panel, playback and votes, which share one session lock.
+
 viser runs GUI callbacks on a thread pool and only prints their exceptions (STYLE.md 9): every
 callback here takes the session lock and logs its own failures.
 """
 from __future__ import annotations
 
 import functools
-import html
 import logging
 import math
 import threading
@@ -45,9 +48,11 @@ from server.errors import ServiceError
 from server.models import Participant
 from server.models import Trajectory as TrajRow
 from server.security import token_matches
+from server.viewer_geometry import (ROBOT_HEIGHT, WALL_HEIGHT, _extrude, _merge, _quat_z,  # noqa: F401
+                                    _robot_mesh, cafe_meshes)
+from server.viewer_numbers import (ROWS, SIDE_HEX, SPEED_MARK, SPEEDS, _num, labels_apart,  # noqa: F401
+                                   numbers_at, numbers_html, speed_options, speed_text)
 from sim import params as P
-from sim.env import T_SOCIAL_MAX
-from sim.layout import Layout, make_layout, rect
 from sim.trajectory import Trajectory, overlay_series
 
 if TYPE_CHECKING:  # viser is imported lazily: the API runs without the viewer too
@@ -74,14 +79,9 @@ GAP = 3.0  #: metres between the two cafes
 CAMERA_POSITION = (15.5, -8.0, 15.0)  #: before the scene is fitted to the client's canvas
 CAMERA_LOOK_AT = (15.5, 4.4, 0.0)
 CAMERA_DIRECTION = np.array([0.0, -0.56, 0.83]) / math.hypot(0.56, 0.83)  #: from the entrance side, 56° up
-SPEEDS = {"1×": 1.0, "2×": 2.0, "4×": 4.0}
-SPEED_MARK = " ✓"  #: after the chosen speed's button: viser's button group highlights none
 LABEL_GAP_M = 0.6  #: a speed label is dropped while its robot is this close to one whose label shows
 SIDE_COLOR = {"A": (37, 99, 235), "B": (234, 88, 12)}
-SIDE_HEX = {"A": "#2563eb", "B": "#ea580c"}
 STOP_COLOR = (220, 38, 38)
-WALL_HEIGHT = 0.9
-ROBOT_HEIGHT = 0.3
 KIND_COLOR = {"table": (196, 160, 120), "chair": (140, 105, 80), "counter": (110, 116, 140),
               "door": (150, 120, 90), "wall": (200, 204, 212)}
 FLOOR_COLOR = {"A": (233, 238, 247), "B": (247, 238, 230)}
@@ -119,61 +119,6 @@ def parse_route(path: str | None) -> Route:
     if len(parts) in (3, 4) and parts[0] == "replay" and all(p.isdigit() for p in parts[2:]):
         return Route("replay", parts[1], tuple(int(p) for p in parts[2:]))
     return Route("invalid")
-
-
-# ---------------------------------------------------------------- geometry
-
-def _extrude(poly: np.ndarray, z0: float, z1: float) -> tuple[np.ndarray, np.ndarray]:
-    """A convex polygon ``(m, 2)`` extruded from z0 to z1: vertices ``(2m, 3)``, faces ``(F, 3)``."""
-    poly = np.asarray(poly, dtype=np.float64)
-    x, y = poly[:, 0], poly[:, 1]
-    if 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) < 0:  # make it counter-clockwise
-        poly = poly[::-1]
-    m = len(poly)
-    verts = np.concatenate([np.c_[poly, np.full(m, z0)], np.c_[poly, np.full(m, z1)]])
-    faces = [[m, m + i, m + i + 1] for i in range(1, m - 1)]  # top
-    faces += [[0, i + 1, i] for i in range(1, m - 1)]  # bottom
-    for i in range(m):
-        j = (i + 1) % m
-        faces += [[i, j, m + j], [i, m + j, m + i]]
-    return verts, np.asarray(faces, dtype=np.uint32)
-
-
-def _merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    verts, faces, off = [], [], 0
-    for v, f in parts:
-        verts.append(v)
-        faces.append(f + off)
-        off += len(v)
-    return np.concatenate(verts).astype(np.float32), np.concatenate(faces).astype(np.uint32)
-
-
-@functools.lru_cache(maxsize=8)
-def cafe_meshes(layout_name: str) -> tuple[Layout, dict[str, tuple[np.ndarray, np.ndarray]]]:
-    """The layout (seed 0, as rendered) and one merged mesh per kind: walls, tables, chairs ..."""
-    layout = make_layout(layout_name, 0)
-    kinds: dict[str, list] = {}
-    for x1, y1, x2, y2 in np.asarray(layout.walls, dtype=np.float64):
-        length = math.hypot(x2 - x1, y2 - y1)
-        box = rect((x1 + x2) / 2, (y1 + y2) / 2, length + 0.1, 0.1, math.atan2(y2 - y1, x2 - x1))
-        kinds.setdefault("wall", []).append(_extrude(box, 0.0, WALL_HEIGHT))
-    for ob in layout.obstacles:
-        height = min(ob.height, WALL_HEIGHT + 0.3)
-        kinds.setdefault(ob.kind, []).append(_extrude(ob.polygon, 0.0, height))
-    return layout, {k: _merge(v) for k, v in kinds.items()}
-
-
-def _robot_mesh() -> tuple[np.ndarray, np.ndarray]:
-    """A 0.5 m square robot with a nose at +x so the heading reads at a glance."""
-    body = _extrude(rect(0.0, 0.0, 0.5, 0.5), 0.02, ROBOT_HEIGHT)
-    nose = _extrude(rect(0.3, 0.0, 0.12, 0.22), 0.08, ROBOT_HEIGHT - 0.06)
-    return _merge([body, nose])
-
-
-def _quat_z(theta: np.ndarray) -> np.ndarray:
-    """wxyz quaternions of rotations by ``theta`` about +z: ``(N,) -> (N, 4)``."""
-    h = 0.5 * np.asarray(theta, dtype=np.float64)
-    return np.stack([np.cos(h), np.zeros_like(h), np.zeros_like(h), np.sin(h)], axis=-1)
 
 
 # ---------------------------------------------------------------- data of a side
@@ -241,64 +186,6 @@ class PairProgress:
     step: float = 0.0
     watched: float = 0.0
     speed: str = "1×"
-
-
-# ---------------------------------------------------------------- formatting
-
-def _num(x: float, digits: int = 1) -> str:
-    """``-1234.5 -> '−1,235'``: thousands separated, one decimal below 100, a real minus sign;
-    a value that rounds to zero reads ``0.0``, never ``−0.0`` (a robot at rest is not reversing)."""
-    s = f"{x:,.0f}" if abs(x) >= 100 else f"{x:.{digits}f}"
-    if s.startswith("-") and not s.strip("-0.,"):
-        s = s[1:]
-    return s.replace("-", "−")
-
-
-def speed_text(v: float, digits: int = 1) -> str:
-    """A speed label: ``'0.8 m/s'``, ``'−0.3 m/s'`` when reversing."""
-    return f"{_num(v, digits)} m/s"
-
-
-def numbers_at(side: SideData, k: int) -> dict[str, str]:
-    """The overlay numbers of step ``k`` (0-based; ``k < 0`` is before the first step)."""
-    if k < 0:
-        return {"speed": "—", "r_stop": "0", "t_social": "—", "cum_waypointDist": "0.0", "cum_stop": "0",
-                "cum_socialTimeScore": "0.0"}
-    k = min(k, side.steps - 1)
-    stopped = int(side.stopped[k].sum())
-    t_min = float(side.t_social[k].min())
-    t_txt = f"≥ {T_SOCIAL_MAX:.0f} s" if t_min >= T_SOCIAL_MAX - 1e-6 else f"{t_min:.1f} s"
-    return {
-        "speed": speed_text(float(side.v[k].mean()), 2),
-        "r_stop": _num(-stopped, 0) + (f" ({stopped} stopped)" if stopped else ""),
-        "t_social": t_txt,
-        "cum_waypointDist": _num(float(side.cum["cum_waypointDist"][k]), 1),
-        "cum_stop": _num(float(side.cum["cum_stop"][k]), 0),
-        "cum_socialTimeScore": _num(float(side.cum["cum_socialTimeScore"][k]), 1),
-    }
-
-
-ROWS = (
-    ("speed", "Average speed", "o_velocity, mean of the robots"),
-    ("r_stop", "Stopped robots now", "r_stop, −1 per robot stopped or bumping"),
-    ("t_social", "Shortest time to collision", "t_social, smallest of the robots"),
-    ("cum_waypointDist", "Total progress", "Σ r_waypointDist so far, higher is faster"),
-    ("cum_stop", "Total stops", "Σ r_stop so far"),
-    ("cum_socialTimeScore", "Total closeness", "Σ r_socialTimeScore so far, 0 is best"),
-)
-
-
-def numbers_html(sides: dict[str, SideData], k: int) -> str:
-    vals = {name: numbers_at(s, k) for name, s in sides.items()}
-    head = "".join(f'<th style="color:{SIDE_HEX[n]};text-align:right;padding:2px 6px">{n}</th>' for n in vals)
-    rows = []
-    for key, label, hint in ROWS:
-        cells = "".join(f'<td style="text-align:right;padding:2px 6px;font-variant-numeric:tabular-nums;'
-                        f'white-space:nowrap">{html.escape(v[key])}</td>' for v in vals.values())
-        rows.append(f'<tr title="{html.escape(hint)}"><td style="padding:2px 4px">{label}'
-                    f'<div style="font-size:0.72em;opacity:0.65">{html.escape(hint)}</div></td>{cells}</tr>')
-    return ('<table style="width:100%;border-collapse:collapse;font-size:0.85em">'
-            f'<tr><th></th>{head}</tr>{"".join(rows)}</table>')
 
 
 # ---------------------------------------------------------------- one browser
@@ -1001,18 +888,3 @@ def _icon(name: str):
 
     return getattr(viser.Icon, name)
 
-
-def speed_options(chosen: str) -> tuple[str, ...]:
-    """The speed buttons, the chosen one marked."""
-    return tuple(name + (SPEED_MARK if name == chosen else "") for name in SPEEDS)
-
-
-def labels_apart(xy: np.ndarray, gap: float) -> np.ndarray:
-    """Which of the robots at ``xy`` ``(N, 2)`` keep their speed label: in index order, a robot
-    within ``gap`` of one already labelled goes without (bunched at the counter, labels piled up
-    into an unreadable stack)."""
-    keep = np.zeros(len(xy), dtype=bool)
-    for i in range(len(xy)):
-        kept = xy[keep]
-        keep[i] = not len(kept) or bool(np.min(np.hypot(*(kept - xy[i]).T)) >= gap)
-    return keep
