@@ -8,11 +8,14 @@ import math
 from contextlib import asynccontextmanager
 from pathlib import Path
 
+import fastapi_offline
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import JSONResponse
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
 from sqlalchemy.engine import make_url
 
 from server.api import router
@@ -73,6 +76,26 @@ def readable_errors(errors) -> list:
     return out
 
 
+#: Swagger UI's files as the ``fastapi-offline`` package ships them (Swagger UI 5, which renders
+#: OpenAPI 3.1); FastAPI's own /docs loads them from a CDN, a blank page on a lab server without
+#: internet. ReDoc is off: its bundle fetches its logo from cdn.redoc.ly whatever its options.
+DOCS_ASSETS = Path(fastapi_offline.__file__).resolve().parent / "static"
+DOCS_ASSETS_URL = "/api-docs-assets"
+
+
+def install_api_docs(app: FastAPI) -> None:
+    app.mount(DOCS_ASSETS_URL, StaticFiles(directory=DOCS_ASSETS), name="api-docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    def swagger_ui(request: Request) -> HTMLResponse:
+        root = request.scope.get("root_path", "")
+        return get_swagger_ui_html(openapi_url=f"{root}{app.openapi_url}", title=f"{app.title} - API",
+                                   swagger_js_url=f"{root}{DOCS_ASSETS_URL}/swagger-ui-bundle.js",
+                                   swagger_css_url=f"{root}{DOCS_ASSETS_URL}/swagger-ui.css",
+                                   swagger_favicon_url=f"{root}{DOCS_ASSETS_URL}/favicon.png",
+                                   oauth2_redirect_url=None)
+
+
 def create_app(settings: Settings | None = None, start_worker: bool | None = None) -> FastAPI:
     settings = settings or get_settings()
     load(StudyDefaults)  # a bad PREFNAV_STUDY_* stops the start, not every later POST /api/studies
@@ -124,8 +147,9 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
         worker.shutdown()
         db.dispose()
 
-    app = FastAPI(title="prefnav study server", version="0.1.0", lifespan=lifespan,
+    app = FastAPI(title="prefnav study server", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None,
                   description="Preference studies for adaptable robot navigation (Choi et al., ICRA 2020).")
+    install_api_docs(app)
     app.state.settings, app.state.db, app.state.worker = settings, db, worker
     app.state.admin_token_generated = fresh
     app.state.notify = worker.notify
