@@ -82,7 +82,7 @@ class ExperimentConfig:
     """True: every pair of an iteration is rendered from its own env seed
     (:func:`pair_query_seeds`), as the study server renders a round, so no one episode decides
     a whole iteration; False: all pairs of an iteration share one (:func:`query_seed`), as every
-    run before ``policy-204k-pairseeds/`` was made. Either way both sides of a pair share theirs
+    run before ``experiments/results/oracle/`` was made. Either way both sides of a pair share theirs
     (SPEC §8)."""
 
     def __post_init__(self):

@@ -128,7 +128,7 @@ def oracle(
     pair_seeds: Annotated[bool, typer.Option(
         "--pair-seeds/--iteration-seed",
         help="Render every query pair from its own env seed, as the study server does (the default), "
-             "or all pairs of an iteration from one (how the runs before policy-204k-pairseeds/ were made).")] = True,
+             "or all pairs of an iteration from one (how the oracle runs before the one of record, experiments/results/oracle/, were made).")] = True,
     threads: Annotated[int, typer.Option("--threads", min=1, help="torch threads.")] = 1,
     report_only: Annotated[bool, typer.Option("--report-only",
                                               help="Only rebuild results.json/table.md/figure.png from OUT/cells.")] = False,
