@@ -6,6 +6,8 @@ import io
 import json
 from typing import Annotated, Literal
 
+import numpy as np
+
 from fastapi import APIRouter, Depends, HTTPException, Path, Query as Q, Request
 from fastapi.responses import Response
 from fastapi.routing import APIRoute
@@ -240,14 +242,40 @@ def get_trajectory(traj_id: TrajId, session: ReadSessionDep, _: AdminDep) -> dic
 
 # ---------------------------------------------------------------- participant
 
+#: Decimals of the poses a participant's browser gets: positions to the centimetre, headings to
+#: 0.01 rad (0.6 degrees), finer than a robot's drawing shows. The overlay numbers keep
+#: participant_view's 3 (the bots' features and the overlays' labels read them).
+POSE_DECIMALS = 2
+
+
 def _side(session: Session, traj_id: int) -> dict:
     row = session.get(TrajRow, traj_id)
-    return {"trajectory_id": row.id, **participant_view(Trajectory.from_bytes(row.data))}
+    view = participant_view(Trajectory.from_bytes(row.data))
+    view["poses"] = np.round(np.asarray(view["poses"], dtype=float), POSE_DECIMALS).tolist()
+    return {"trajectory_id": row.id, **view}
 
 
-def next_payload(session: Session, read: Session, participant: Participant) -> dict:
+def pair_etag(q: Query) -> str:
+    """A pair's payload never changes: its query and the trajectory ids shown as A and B name it
+    (nothing a participant does not see already: no w, no first_is_a)."""
+    a, b = svc.sides(q)
+    return f'"pair-v1-{q.id}-{a}-{b}"'
+
+
+def _held(if_none_match: str | None, etag: str) -> bool:
+    if not if_none_match:
+        return False
+    tags = [t.strip().removeprefix("W/") for t in if_none_match.split(",")]
+    return etag in tags or "*" in tags
+
+
+def next_payload(session: Session, read: Session, participant: Participant,
+                 if_none_match: str | None = None) -> dict | Response:
     """The next pair, found and decoded in the ``read`` session; the write ``session`` only
-    stamps a pair's first showing, so the write lock is held for one UPDATE."""
+    stamps a pair's first showing, so the write lock is held for one UPDATE.
+
+    A pair the client holds already (``If-None-Match`` names its ETag) is answered 304 without
+    the ~0.5 MB payload, and without decoding its trajectories."""
     # The read snapshot dates from the token check: rows committed since (a round the worker
     # just rendered and the experimenter opened) are not in it. A fresh one sees them. The
     # participant is set aside first, or the rollback would expire it and cost a reload.
@@ -260,10 +288,13 @@ def next_payload(session: Session, read: Session, participant: Participant) -> d
     if q.shown_at is None:
         svc.mark_shown(session, q.id)
         session.commit()
+    etag = pair_etag(q)
+    if _held(if_none_match, etag):
+        return Response(status_code=304, headers={"ETag": etag, "Cache-Control": "private, no-cache"})
     a, b = svc.sides(q)
     return {"status": "pair", "query_id": q.id, "kind": q.kind, "iteration": q.iteration,
             "pair_number": nxt["pair_number"], "pairs_this_round": nxt["pairs_this_round"],
-            "watch_to_vote": nxt["watch_to_vote"], "A": _side(read, a), "B": _side(read, b)}
+            "watch_to_vote": nxt["watch_to_vote"], "A": _side(read, a), "B": _side(read, b), "etag": etag}
 
 
 @router.get("/me", response_model=MeOut, tags=["participant"])
@@ -272,9 +303,17 @@ def me_info(me: ParticipantDep):
     return {"name": me.name, "study_id": me.study_id, "study_name": me.study.name}
 
 
-@router.get("/me/next", response_model=NextOut, tags=["participant"])
-def me_next(session: SessionDep, read: ReadSessionDep, me: ParticipantDep):
-    return next_payload(session, read, me)
+@router.get("/me/next", response_model=NextOut, tags=["participant"], responses={
+    304: {"description": "The pair named by If-None-Match is still the next one: the client has it."}})
+def me_next(request: Request, response: Response, session: SessionDep, read: ReadSessionDep, me: ParticipantDep):
+    """The next pair (with an ``ETag``: send it back as ``If-None-Match`` to get 304 while the
+    pair is unchanged), or a waiting / done status."""
+    out = next_payload(session, read, me, request.headers.get("if-none-match"))
+    if isinstance(out, dict) and "etag" in out:
+        response.headers["ETag"] = out.pop("etag")
+        # A shared cache must not keep a participant's pair; the browser asks each time.
+        response.headers["Cache-Control"] = "private, no-cache"
+    return out
 
 
 @router.post("/me/votes", response_model=VoteOut, tags=["participant"])
