@@ -74,7 +74,10 @@ def serve(
         "printed above (first start)" if app_.state.admin_token_generated else "generated at first start (only its hash is stored; set PREFNAV_ADMIN_TOKEN to replace it)")
     typer.echo(f"prefnav: API on {settings.base_url}/api (docs {settings.base_url}/docs); admin token: {source}; "
                f"database {_safe_url(settings.url)}")
-    uvicorn.run(app_, host=settings.host, port=settings.port, log_level="info")
+    from server.limits import uvicorn_options
+
+    # The request timeout, keep-alive, header limit and connection cap (docs/operations.md, Limits).
+    uvicorn.run(app_, host=settings.host, port=settings.port, log_level="info", **uvicorn_options(settings))
 
 
 def _demo_bots_line(study_id: int, links: Path, settings, fresh_token: str | None) -> str:

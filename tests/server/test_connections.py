@@ -2,12 +2,13 @@
 item 4): before, 200 idle sockets and 200 that trickled headers stayed open for good, and 1100
 used up the open files (/api/health failed).
 
-A real uvicorn started with the options ``prefnav serve`` passes (``server.limits.uvicorn_options``),
-real sockets to 127.0.0.1, every loop bounded."""
+The real ``prefnav serve`` (which starts uvicorn with ``server.limits.uvicorn_options``), real
+sockets to 127.0.0.1, every loop bounded."""
 from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 import httpx
 import pytest
@@ -21,10 +22,7 @@ HEALTH = raw.head("GET", "/api/health", 0, {}).replace(b"Host: 127.0.0.1:0", b"H
 
 class GuardedServer(ServerProcess):
     def argv(self) -> list[str]:
-        return [sys.executable, "-c",
-                "import uvicorn; from server.app import create_app; from server.config import get_settings; "
-                "from server.limits import uvicorn_options; s = get_settings(); "
-                "uvicorn.run(create_app(s), host='127.0.0.1', port=s.port, log_level='warning', **uvicorn_options(s))"]
+        return [str(Path(sys.executable).with_name("prefnav")), "serve", "--host", "127.0.0.1", "--port", str(self.port)]
 
 
 @pytest.fixture(scope="module")
