@@ -264,6 +264,7 @@ def study_status(
                 typer.echo(f"  {p['name']}: {p['voted']} of {p['assigned']} votes this round")
         else:  # between rounds, or done: "0 of 0" for each would say nothing
             typer.echo(f"  no round open for votes; participants: {', '.join(p['name'] for p in st['progress'])}")
+        typer.echo(f"  design: {svc.design_text(st['settings'])}")
         if st["w_best"] is not None:
             typer.echo(f"  w_best: {svc.P.describe(st['w_best'])}")
         if st["job"] and st["job"]["error"] and st["job"]["status"] != "done":

@@ -294,7 +294,7 @@ def next_payload(session: Session, read: Session, participant: Participant,
     a, b = svc.sides(q)
     return {"status": "pair", "query_id": q.id, "kind": q.kind, "iteration": q.iteration,
             "pair_number": nxt["pair_number"], "pairs_this_round": nxt["pairs_this_round"],
-            "watch_to_vote": nxt["watch_to_vote"], "A": _side(read, a), "B": _side(read, b), "etag": etag}
+            "watch_to_vote": nxt["watch_to_vote"], "allow_equal": nxt["allow_equal"], "A": _side(read, a), "B": _side(read, b), "etag": etag}
 
 
 @router.get("/me", response_model=MeOut, tags=["participant"])

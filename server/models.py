@@ -106,7 +106,8 @@ class Vote(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     query_id: Mapped[int] = mapped_column(ForeignKey("query.id", ondelete="CASCADE"), unique=True)
     participant_id: Mapped[int] = mapped_column(ForeignKey("participant.id", ondelete="CASCADE"), index=True)
-    choice: Mapped[str] = mapped_column(String(1))  #: A | B as the participant saw them
+    #: A | B as the participant saw them, or ``equal`` ("about equal", studies with ``allow_equal``)
+    choice: Mapped[str] = mapped_column(String(8))
     request_id: Mapped[str] = mapped_column(String(100))
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 

@@ -46,6 +46,8 @@ class StudyCreate(BaseModel):
     auto_advance: bool | None = None
     watch_to_vote: bool | None = Field(None, description="Vote buttons enabled only after both runs were watched.")
     controller: Literal["policy", "scripted"] | None = None
+    allow_equal: bool | None = Field(None, description='A third answer, "about equal" (off: forced choice, as in the paper). '
+                                                        "Ties are stored, never fitted: the Bradley-Terry net has no tie term.")
     optimizer: OptimizerSettings | None = None
 
     @field_validator("name")
@@ -115,7 +117,7 @@ class StudyStatus(BaseModel):
 class VoteIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
     query_id: int = Field(ge=1, le=2**31 - 1)
-    choice: Literal["A", "B"]
+    choice: Literal["A", "B", "equal"] = Field(description='"equal" only in a study with allow_equal')
     request_id: str = Field(min_length=1, max_length=100)
 
     @field_validator("request_id")
@@ -159,6 +161,7 @@ class NextOut(BaseModel):
     pair_number: int | None = None
     pairs_this_round: int | None = None
     watch_to_vote: bool | None = None
+    allow_equal: bool | None = None  #: the study takes "equal" (the same for every pair of a study)
     A: Side | None = None
     B: Side | None = None
 

@@ -27,6 +27,8 @@ from server.security import hash_token, new_token
 from sim import params as P
 
 OPTIMIZE, VALIDATION = "optimize", "validation"
+#: The "about equal" answer (studies with ``allow_equal``), stored as such beside "A" and "B".
+EQUAL = "equal"
 ADMIN_KEY = "admin_token_hash"
 
 
@@ -56,7 +58,8 @@ def admin_token_hash(session: Session, configured: str | None) -> str | None:
 def study_settings(overrides: dict) -> dict:
     """Complete, validated settings of a new study (defaults + overrides)."""
     d = load(StudyDefaults).model_dump()
-    d.update({"seed": 0, "auto_advance": False, "controller": None, "watch_to_vote": True, "optimizer": {}})
+    d.update({"seed": 0, "auto_advance": False, "controller": None, "watch_to_vote": True, "optimizer": {},
+              "allow_equal": False})
     d.update({k: v for k, v in overrides.items() if v is not None})
     return d
 
@@ -239,7 +242,8 @@ def next_for(session: Session, participant: Participant) -> dict:
                 "message": "Thank you! Waiting for the others to finish this round."}
     q = pending[0]
     return {"status": "pair", "query": q, "pair_number": len(mine) - len(pending) + 1, "pairs_this_round": len(mine),
-            "kind": q.kind, "iteration": q.iteration, "watch_to_vote": bool(study.settings.get("watch_to_vote", True))}
+            "kind": q.kind, "iteration": q.iteration, "watch_to_vote": bool(study.settings.get("watch_to_vote", True)),
+            "allow_equal": allows_equal(study)}
 
 
 def mark_shown(session: Session, query_id: int) -> None:
@@ -266,9 +270,12 @@ def cast_vote(session: Session, participant: Participant, query_id: int, choice:
     stand in for looking first. Only a refused insert (a replay, a contradiction) or a query
     that is not open looks at what is stored, in :func:`_settle_vote`.
     """
-    if choice not in ("A", "B"):
-        raise InvalidInput("choice must be 'A' or 'B'", field="choice")
+    if choice not in ("A", "B", EQUAL):
+        raise InvalidInput("choice must be 'A', 'B' or 'equal'", field="choice")
     study = get_study(session, participant.study_id, lock=True)
+    if choice == EQUAL and not allows_equal(study):
+        raise InvalidInput("choice 'equal' is not an answer of this study (its setting allow_equal is off): "
+                           "choose 'A' or 'B'", field="choice")
     q = session.get(Query, query_id)
     if (q is not None and q.participant_id == participant.id and q.shown_at is not None
             and (q.kind, q.iteration) == _open_round(study)):
@@ -282,6 +289,17 @@ def cast_vote(session: Session, participant: Participant, query_id: int, choice:
             _close_round_if_answered(session, study)
             return vote, False
     return _settle_vote(session, participant, query_id, choice, request_id)
+
+
+def allows_equal(study: Study) -> bool:
+    """Whether the study takes the "about equal" answer (studies made before it existed: no)."""
+    return bool(study.settings.get("allow_equal", False))
+
+
+def design_text(settings: dict) -> str:
+    """The study's reliability settings in words (``prefnav study status``)."""
+    parts = ["answers: A, B or about equal" if settings.get("allow_equal") else "answers: A or B (forced choice)"]
+    return "; ".join(parts)
 
 
 def _close_round_if_answered(session: Session, study: Study) -> None:
@@ -322,16 +340,30 @@ def _settle_vote(session: Session, participant: Participant, query_id: int, choi
 
 # ---------------------------------------------------------------- reading
 
+def is_tie(q: Query) -> bool:
+    """The vote on ``q`` is "about equal"."""
+    return q.vote is not None and q.vote.choice == EQUAL
+
+
 def _winner_loser(q: Query) -> tuple[list, list]:
+    """``(w_winner, w_loser)`` of a decisive vote (never called for a tie)."""
     a_is_1 = q.first_is_a
     chose_1 = (q.vote.choice == "A") == a_is_1
     return (q.w1, q.w2) if chose_1 else (q.w2, q.w1)
 
 
 def preferences_of(session: Session, study_id: int, iteration: int) -> list[tuple[list, list]]:
+    """D_preference's new judgements of an iteration, ``(w_winner, w_loser)`` each.
+
+    "About equal" votes are left out. The paper's Bradley-Terry likelihood,
+    P(w1 > w2) = 1 / (1 + exp(f(w2) - f(w1))), has no term for a tie, and splitting a tie into
+    half a win each way would pull f(w1) and f(w2) together as if a tie were evidence of equal
+    utility at full weight. Modelling ties needs an extension with its own parameter (Davidson
+    1970: P(tie) proportional to nu * sqrt(P(w1 > w2) P(w2 > w1))), which the utility net does not
+    have; so ties are stored, exported and counted, and not fitted."""
     qs = session.scalars(select(Query).where(Query.study_id == study_id, Query.kind == OPTIMIZE,
                                              Query.iteration == iteration).order_by(Query.index)).all()
-    return [_winner_loser(q) for q in qs if q.vote is not None]
+    return [_winner_loser(q) for q in qs if q.vote is not None and not is_tie(q)]
 
 
 def latest_job(session: Session, study_id: int) -> Job | None:
@@ -376,13 +408,15 @@ def validation_result(session: Session, study: Study) -> dict | None:
     qs = session.scalars(select(Query).where(Query.study_id == study.id, Query.kind == VALIDATION)).all()
     if not qs:
         return None
-    voted = [q for q in qs if q.vote is not None]
+    # k of n counts decisive votes; an "about equal" is neither a win nor a loss of w_best.
+    ties = sum(is_tie(q) for q in qs)
+    voted = [q for q in qs if q.vote is not None and not is_tie(q)]
     k = sum(_winner_loser(q)[0] == q.w1 for q in voted)  # w1 is w_best in validation queries
     n = len(voted)
     if n == 0:
-        return {"k": 0, "n": 0, "total": len(qs), "ci95": None}
+        return {"k": 0, "n": 0, "ties": ties, "total": len(qs), "ci95": None}
     ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
-    return {"k": k, "n": n, "total": len(qs), "rate": k / n, "ci95": [float(ci.low), float(ci.high)]}
+    return {"k": k, "n": n, "ties": ties, "total": len(qs), "rate": k / n, "ci95": [float(ci.low), float(ci.high)]}
 
 
 def load_optimizer(session: Session, study: Study, iteration: int | None = None):
@@ -429,7 +463,7 @@ def summary(session: Session, study: Study) -> dict:
         if q.vote is None:
             continue
         votes_per[q.participant.name] += 1
-        if opt is not None and q.kind == OPTIMIZE:
+        if opt is not None and q.kind == OPTIMIZE and not is_tie(q):
             win, lose = _winner_loser(q)
             mu2, _ = opt.mean_std(np.array([win, lose]))
             agree += int(mu2[0] > mu2[1])
@@ -456,7 +490,7 @@ def export_votes(session: Session, study: Study) -> list[dict]:
         if q.vote is None:
             continue
         w_a, w_b = (q.w1, q.w2) if q.first_is_a else (q.w2, q.w1)
-        win, _ = _winner_loser(q)
+        win = None if is_tie(q) else _winner_loser(q)[0]
         rows.append({
             "query_id": q.id, "kind": q.kind, "iteration": q.iteration, "index": q.index,
             "participant": q.participant.name, "choice": q.vote.choice, "w_A": w_a, "w_B": w_b,

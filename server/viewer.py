@@ -84,6 +84,15 @@ SIDE_COLOR = {"A": (37, 99, 235), "B": (234, 88, 12)}
 STOP_COLOR = (220, 38, 38)
 KIND_COLOR = {"table": (196, 160, 120), "chair": (140, 105, 80), "counter": (110, 116, 140),
               "door": (150, 120, 90), "wall": (200, 204, 212)}
+EQUAL_LABEL = "About equal"
+EQUAL_COLOR = (100, 116, 139)
+
+
+def choice_text(choice: str) -> str:
+    """A stored choice as the participant's button said it."""
+    return EQUAL_LABEL if choice == svc.EQUAL else f"{choice} is better"
+
+
 FLOOR_COLOR = {"A": (233, 238, 247), "B": (247, 238, 230)}
 
 
@@ -163,6 +172,7 @@ class PairData:
     title: str
     subtitle: str
     watch_to_vote: bool = True
+    allow_equal: bool = False  #: a third button, "About equal"
 
     @property
     def steps(self) -> int:
@@ -357,6 +367,8 @@ class StudyViewer:
             g["vote_hint"] = gui.add_markdown("")
             g["vote_A"] = gui.add_button("A is better", color=SIDE_COLOR["A"], disabled=True)
             g["vote_B"] = gui.add_button("B is better", color=SIDE_COLOR["B"], disabled=True)
+            # Only in a study with allow_equal (shown per pair: every pair of such a study has it).
+            g["vote_equal"] = gui.add_button(EQUAL_LABEL, color=EQUAL_COLOR, disabled=True, visible=False)
         with gui.add_folder("Numbers now") as folder:
             g["numbers_folder"] = folder
             g["numbers"] = gui.add_html("")
@@ -370,6 +382,7 @@ class StudyViewer:
         g["speed"].on_click(lambda e: self._set_speed(sess, e.target.value))
         g["vote_A"].on_click(lambda e: self._vote(sess, "A"))
         g["vote_B"].on_click(lambda e: self._vote(sess, "B"))
+        g["vote_equal"].on_click(lambda e: self._vote(sess, svc.EQUAL))
 
     def _set_visible(self, sess: ClientSession, pair_ui: bool, message: str | None) -> None:
         g = sess.gui
@@ -427,7 +440,8 @@ class StudyViewer:
                 round_txt = f"Round {q.iteration} of {settings['iterations']}"
             pair = PairData(query_id=q.id, sides=sides,
                             title=f"Pair {nxt['pair_number']} of {nxt['pairs_this_round']} this round",
-                            subtitle=round_txt, watch_to_vote=bool(settings.get("watch_to_vote", True)))
+                            subtitle=round_txt, watch_to_vote=bool(settings.get("watch_to_vote", True)),
+                            allow_equal=bool(settings.get("allow_equal", False)))
             key = (p.id, q.id)
         with self._lock:
             progress = self.progress.setdefault(key, PairProgress())
@@ -520,14 +534,15 @@ class StudyViewer:
         # sees on the next screen that the vote was kept.
         if sess.saved_vote is None:
             return ""
-        return f"\n\n✓ Your vote on the last pair, **{sess.saved_vote} is better**, is saved."
+        return f"\n\n✓ Your vote on the last pair, **{choice_text(sess.saved_vote)}**, is saved."
 
     def _update_vote_ui(self, sess: ClientSession) -> None:
         g, pair = sess.gui, sess.pair
         if pair is None or pair.query_id is None:
             return
         ok = sess.can_vote
-        g["vote_A"].disabled = g["vote_B"].disabled = not ok
+        g["vote_A"].disabled = g["vote_B"].disabled = g["vote_equal"].disabled = not ok
+        g["vote_equal"].visible = pair.allow_equal
         if sess.voting:
             g["vote_hint"].content = "Saving your vote …"
         elif ok:
@@ -803,7 +818,7 @@ class StudyViewer:
                     self.notify()
                 except Exception:  # noqa: BLE001 - the worker also polls; the vote is stored
                     log.exception("could not wake the worker after the vote on query %s", qid)
-                text = f"### Thank you!\nYour vote **{choice} is better** is saved. The next pair comes in a moment …"
+                text = f"### Thank you!\nYour vote **{choice_text(choice)}** is saved. The next pair comes in a moment …"
             except ServiceError as exc:
                 log.info("vote on query %s not stored: %s", qid, exc.message)
                 text = f"### This pair is already answered\n{exc.message}"

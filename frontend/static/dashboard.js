@@ -281,6 +281,7 @@
     }
     if (f.controller.value) body.controller = f.controller.value;
     body.watch_to_vote = f.watch_to_vote.checked;
+    body.allow_equal = f.allow_equal.checked;
     body.auto_advance = f.auto_advance.checked;
     const opt = {};
     for (const k of ["n_update", "n_sample", "n_forward", "n_top"]) if (f[k].value !== "") opt[k] = Number(f[k].value);
