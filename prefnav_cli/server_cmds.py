@@ -241,15 +241,18 @@ def study_status(
     from server.models import Study
 
     db = _study_db()
+    rels: dict = {}
     try:
         with db.read_session() as r:
             if study_id is None:
                 rows = [svc.status(r, st) for st in r.scalars(select(Study).order_by(Study.id)).all()]
             else:
                 try:
-                    rows = [svc.status(r, svc.get_study(r, study_id))]
+                    study = svc.get_study(r, study_id)
                 except NotFound as exc:
                     raise typer.BadParameter(exc.message, param_hint="STUDY_ID") from None
+                rows = [svc.status(r, study)]
+                rels = {study.id: svc.reliability(r, study)}
     finally:
         db.dispose()
     if not rows:
@@ -265,6 +268,8 @@ def study_status(
         else:  # between rounds, or done: "0 of 0" for each would say nothing
             typer.echo(f"  no round open for votes; participants: {', '.join(p['name'] for p in st['progress'])}")
         typer.echo(f"  design: {svc.design_text(st['settings'])}")
+        for p in rel["participants"] if (rel := rels.get(st["id"])) else []:
+            typer.echo(f"  {p['name']}: {svc.reliability_text(p)}")
         if st["w_best"] is not None:
             typer.echo(f"  w_best: {svc.P.describe(st['w_best'])}")
         if st["job"] and st["job"]["error"] and st["job"]["status"] != "done":

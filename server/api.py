@@ -167,7 +167,8 @@ def get_iteration(study_id: StudyId, k: IterNo, session: ReadSessionDep, _: Admi
         a, b = svc.sides(q)
         out.append({"query_id": q.id, "index": q.index, "participant": q.participant.name, "w1": q.w1, "w2": q.w2,
                     "first_is_a": q.first_is_a, "env_seed": q.env_seed, "trajectory_A": a, "trajectory_B": b,
-                    "shown_at": svc.iso_utc(q.shown_at), "choice": q.vote.choice if q.vote else None})
+                    "shown_at": svc.iso_utc(q.shown_at), "choice": q.vote.choice if q.vote else None,
+                    "role": q.role, "repeat_of": q.repeat_of})
     return {"study_id": study.id, "iteration": k, "kind": kind, "queries": out}
 
 
@@ -193,6 +194,12 @@ def summary(study_id: StudyId, session: ReadSessionDep, _: AdminDep) -> dict:
     return svc.summary(session, svc.get_study(session, study_id))
 
 
+@router.get("/studies/{study_id}/reliability", tags=["experimenter"])
+def reliability(study_id: StudyId, session: ReadSessionDep, _: AdminDep) -> dict:
+    """Per participant: self-consistency on repeated pairs (and the study's reliability settings)."""
+    return svc.reliability(session, svc.get_study(session, study_id))
+
+
 #: A cell starting with one of these is a formula to Excel, LibreOffice and Google Sheets
 #: (OWASP's CSV injection rule): a participant's ``request_id`` of ``=HYPERLINK(...)`` became a
 #: link in the experimenter's sheet.
@@ -212,12 +219,13 @@ def export(study_id: StudyId, session: ReadSessionDep, _: AdminDep, format: Lite
     votes = svc.export_votes(session, study)
     if format == "json":
         body = {"study": {"id": study.id, "name": study.name, "settings": study.settings, "w_best": study.w_best},
-                "votes": votes, "validation": svc.validation_result(session, study)}
+                "votes": votes, "validation": svc.validation_result(session, study),
+                "reliability": svc.reliability(session, study)}
         return Response(json.dumps(body, indent=1), media_type="application/json",
                         headers={"Content-Disposition": f'attachment; filename="study-{study.id}.json"'})
     buf = io.StringIO()
     cols = ["query_id", "kind", "iteration", "index", "participant", "choice", "first_is_a", "env_seed",
-            *[f"w_A_{n}" for n in svc.P.NAMES], *[f"w_B_{n}" for n in svc.P.NAMES], "shown_at", "voted_at", "request_id"]
+            *[f"w_A_{n}" for n in svc.P.NAMES], *[f"w_B_{n}" for n in svc.P.NAMES], "shown_at", "voted_at", "request_id", "role", "repeat_of"]
     wr = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
     wr.writeheader()
     for v in votes:

@@ -95,6 +95,12 @@ class Query(Base):
     traj2_id: Mapped[int] = mapped_column(ForeignKey("trajectory.id"))
     shown_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    #: None: a pair of the optimiser; "repeat": an earlier pair (``repeat_of``) again, sides
+    #: swapped; "attention": an attention check. Only role None enters the utility net. Never
+    #: in a participant's payload.
+    role: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    repeat_of: Mapped[int | None] = mapped_column(ForeignKey("query.id", ondelete="SET NULL", name="fk_query_repeat_of"),
+                                                  nullable=True)
 
     participant: Mapped[Participant] = relationship()
     vote: Mapped["Vote | None"] = relationship(back_populates="query", uselist=False)

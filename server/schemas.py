@@ -48,6 +48,9 @@ class StudyCreate(BaseModel):
     controller: Literal["policy", "scripted"] | None = None
     allow_equal: bool | None = Field(None, description='A third answer, "about equal" (off: forced choice, as in the paper). '
                                                         "Ties are stored, never fitted: the Bradley-Terry net has no tie term.")
+    repeat_share: float | None = Field(None, ge=0.0, le=0.5, description=(
+        "Share of a participant's earlier pairs shown again in a later round with the sides swapped "
+        "(0: none, as in the paper). Repeats measure self-consistency and are never fitted twice."))
     optimizer: OptimizerSettings | None = None
 
     @field_validator("name")

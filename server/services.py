@@ -59,7 +59,7 @@ def study_settings(overrides: dict) -> dict:
     """Complete, validated settings of a new study (defaults + overrides)."""
     d = load(StudyDefaults).model_dump()
     d.update({"seed": 0, "auto_advance": False, "controller": None, "watch_to_vote": True, "optimizer": {},
-              "allow_equal": False})
+              "allow_equal": False, "repeat_share": 0.0})
     d.update({k: v for k, v in overrides.items() if v is not None})
     return d
 
@@ -298,7 +298,8 @@ def allows_equal(study: Study) -> bool:
 
 def design_text(settings: dict) -> str:
     """The study's reliability settings in words (``prefnav study status``)."""
-    parts = ["answers: A, B or about equal" if settings.get("allow_equal") else "answers: A or B (forced choice)"]
+    parts = ["answers: A, B or about equal" if settings.get("allow_equal") else "answers: A or B (forced choice)",
+             f"repeats {float(settings.get('repeat_share') or 0):.0%} of earlier pairs"]
     return "; ".join(parts)
 
 
@@ -362,7 +363,10 @@ def preferences_of(session: Session, study_id: int, iteration: int) -> list[tupl
     1970: P(tie) proportional to nu * sqrt(P(w1 > w2) P(w2 > w1))), which the utility net does not
     have; so ties are stored, exported and counted, and not fitted."""
     qs = session.scalars(select(Query).where(Query.study_id == study_id, Query.kind == OPTIMIZE,
-                                             Query.iteration == iteration).order_by(Query.index)).all()
+                                             Query.iteration == iteration, Query.role.is_(None))
+                         .order_by(Query.index)).all()
+    # Repeats and attention checks (role set) never enter D_preference: a repeat's pair is in
+    # it once already, through its original.
     return [_winner_loser(q) for q in qs if q.vote is not None and not is_tie(q)]
 
 
@@ -463,7 +467,7 @@ def summary(session: Session, study: Study) -> dict:
         if q.vote is None:
             continue
         votes_per[q.participant.name] += 1
-        if opt is not None and q.kind == OPTIMIZE and not is_tie(q):
+        if opt is not None and q.kind == OPTIMIZE and q.role is None and not is_tie(q):
             win, lose = _winner_loser(q)
             mu2, _ = opt.mean_std(np.array([win, lose]))
             agree += int(mu2[0] > mu2[1])
@@ -497,8 +501,55 @@ def export_votes(session: Session, study: Study) -> list[dict]:
             "w_winner": win, "first_is_a": q.first_is_a, "env_seed": q.env_seed,
             "trajectory_A": sides(q)[0], "trajectory_B": sides(q)[1],
             "shown_at": iso_utc(q.shown_at), "voted_at": iso_utc(q.vote.created_at), "request_id": q.vote.request_id,
+            "role": q.role, "repeat_of": q.repeat_of,
         })
     return rows
+
+
+# ---------------------------------------------------------------- reliability
+
+def outcome(q: Query) -> str | None:
+    """A vote as what it says of the two w, whichever side showed which: "w1", "w2" or "equal"."""
+    if q.vote is None:
+        return None
+    if is_tie(q):
+        return EQUAL
+    return "w1" if (q.vote.choice == "A") == q.first_is_a else "w2"
+
+
+def self_consistency(queries: list[Query]) -> dict:
+    """Of one participant's answered repeats whose original is answered: how many say the same
+    of the two w (a tie and a tie agree). ``rate`` None without any."""
+    by_id = {q.id: q for q in queries}
+    same = of = 0
+    for q in queries:
+        if q.role != "repeat" or q.vote is None or (orig := by_id.get(q.repeat_of)) is None or orig.vote is None:
+            continue
+        of += 1
+        same += outcome(q) == outcome(orig)
+    return {"same": same, "of": of, "rate": None if of == 0 else same / of}
+
+
+def reliability(session: Session, study: Study) -> dict:
+    """Reliability figures of the study's participants (``GET /api/studies/{id}/reliability``)."""
+    qs = session.scalars(select(Query).options(selectinload(Query.vote))
+                         .where(Query.study_id == study.id).order_by(Query.id)).all()
+    out = []
+    for p in study.participants:
+        mine = [q for q in qs if q.participant_id == p.id]
+        out.append({"name": p.name, "votes": sum(q.vote is not None for q in mine),
+                    "self_consistency": self_consistency(mine)})
+    return {"id": study.id, "settings": {k: study.settings.get(k) for k in ("allow_equal", "repeat_share")},
+            "participants": out}
+
+
+def _share(fig: dict) -> str:
+    return "none yet" if not fig["of"] else f"{fig['rate']:.0%} ({fig['same']} of {fig['of']})"
+
+
+def reliability_text(p: dict) -> str:
+    """One participant's reliability figures in words (``prefnav study status ID``)."""
+    return f"self-consistency {_share(p['self_consistency'])}"
 
 
 def iso_utc(t: datetime | None) -> str | None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import logging
+import math
 import random
 import threading
 import time
@@ -190,6 +191,41 @@ class Worker:
                          "controller": renderer.kind})
         return rows
 
+    def _repeat_rows(self, s, study: Study, participants) -> list[dict]:
+        """Repeats for the next round (``repeat_share``): per participant, as many of their earlier
+        ordinary, voted pairs as bring their repeats to round(share x those pairs), each not
+        repeated before, drawn at random; the same two runs again (copied into new trajectory
+        rows, so no id gives them away), the sides swapped."""
+        share = float(study.settings.get("repeat_share") or 0.0)
+        if share <= 0:
+            return []
+        rows = []
+        for p in participants:
+            mine = s.scalars(select(Query).where(Query.participant_id == p.id, Query.kind == OPTIMIZE)).all()
+            originals = [q for q in mine if q.role is None and q.vote is not None]
+            repeated = {q.repeat_of for q in mine if q.role == "repeat"}
+            want = int(math.floor(share * len(originals) + 0.5)) - len(repeated)
+            fresh = [q for q in originals if q.id not in repeated]
+            for q in _blind.sample(fresh, max(0, min(want, len(fresh)))):
+                t1, t2 = s.get(Trajectory, q.traj1_id), s.get(Trajectory, q.traj2_id)
+                rows.append({"w1": q.w1, "w2": q.w2, "seed": q.env_seed, "first_is_a": not q.first_is_a,
+                             "t1_first": _blind.random() < 0.5, "t1": t1.data, "t2": t2.data,
+                             "participant_id": p.id, "controller": t1.controller, "role": "repeat",
+                             "repeat_of": q.id})
+        return rows
+
+    @staticmethod
+    def _mix(rows: list[dict], extra: list[dict]) -> list[dict]:
+        """A round's pairs with its repeats (and checks) among them, in a random order: where a
+        pair comes in a participant's round says nothing of what it is."""
+        if not extra:
+            return rows
+        out = rows + extra
+        _blind.shuffle(out)
+        for i, r in enumerate(out):
+            r["index"] = i
+        return out
+
     def _store_queries(self, s, study_id: int, kind: str, iteration: int, rows: list[dict]) -> None:
         for r in rows:
             t1 = Trajectory(study_id=study_id, w=r["w1"], env_seed=r["seed"], controller=r["controller"], data=r["t1"])
@@ -201,7 +237,8 @@ class Worker:
                 s.flush()
             s.add(Query(study_id=study_id, kind=kind, iteration=iteration, index=r["index"],
                         participant_id=r["participant_id"], w1=r["w1"], w2=r["w2"], first_is_a=r["first_is_a"],
-                        env_seed=r["seed"], traj1_id=t1.id, traj2_id=t2.id))
+                        env_seed=r["seed"], traj1_id=t1.id, traj2_id=t2.id, role=r.get("role"),
+                        repeat_of=r.get("repeat_of")))
 
     def _participants(self, s, study_id: int) -> list[Participant]:
         return s.scalars(select(Participant).where(Participant.study_id == study_id).order_by(Participant.position)).all()
@@ -269,6 +306,8 @@ class Worker:
                 done_before = self._queries_exist(s, study.id, OPTIMIZE, k + 1)
             if not done_before:
                 rows = self._render_queries(job, study, OPTIMIZE, k + 1, opt.propose(), participants)
+                with self.db.read_session() as s:
+                    rows = self._mix(rows, self._repeat_rows(s, study, participants))
         with self.db.session() as s:
             st = s.get(Study, study.id)
             if rows:

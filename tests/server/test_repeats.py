@@ -1,0 +1,107 @@
+"""Repeated pairs (issue 31, item 2), over HTTP on the real app in process.
+
+With ``repeat_share`` 0.5, half of a participant's earlier pairs come back in the next round with
+the sides swapped: the same two runs, new trajectory ids, the same payload shape, anywhere in the
+round. Self-consistency (same answers of the same two w / repeats) is reported per participant
+in the reliability route, the export and ``prefnav study status``; a repeat is never fitted."""
+from __future__ import annotations
+
+import random
+
+from typer.testing import CliRunner
+
+from prefnav_cli.main import app as cli_app
+from server.render import Renderer
+from server.worker import Worker
+from tests.server.conftest import ADMIN, bearer
+from tests.server.inproc import app_client
+
+STUDY = {"name": "repeats", "participants": ["ann", "bob"], "agents": 1, "steps": 10, "iterations": 2,
+         "pairs_per_participant": 2, "validation_per_participant": 0, "controller": "scripted",
+         "repeat_share": 0.5, "optimizer": {"n_update": 20, "n_sample": 50, "n_forward": 4}}
+
+
+def _round(client, tok, pick):
+    seen = []
+    while (nxt := client.get("/api/me/next", headers=bearer(tok)).json())["status"] == "pair":
+        seen.append(nxt)
+        r = client.post("/api/me/votes", headers=bearer(tok), json={
+            "query_id": nxt["query_id"], "choice": pick(nxt), "request_id": f"v{nxt['query_id']}"})
+        assert r.status_code == 200, r.text
+    return seen
+
+
+def test_repeats_come_back_swapped_are_reported_and_never_fitted(tmp_path, monkeypatch):
+    admin = bearer(ADMIN)
+    with app_client(tmp_path) as client:
+        for bad in (-0.1, 0.6, "half"):
+            r = client.post("/api/studies", json={**STUDY, "repeat_share": bad}, headers=admin)
+            assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "repeat_share", r.text
+        created = client.post("/api/studies", json=STUDY, headers=admin).json()
+        assert created["settings"]["repeat_share"] == 0.5
+        sid = created["id"]
+        ann, bob = (p["token"] for p in created["participants"])
+        worker = Worker(client.app.state.db, Renderer("scripted"))
+        assert worker.run_one()
+        client.post(f"/api/studies/{sid}/iterations", headers=admin).raise_for_status()
+        # ann answers by what she sees: she keeps preferring the runs she preferred; bob by coin.
+        preferred = set()
+
+        def steady(nxt):
+            a_key, b_key = str(nxt["A"]["poses"]), str(nxt["B"]["poses"])
+            if b_key in preferred:
+                return "B"
+            preferred.add(a_key)
+            return "A"
+
+        rng = random.Random(1)
+        first = _round(client, ann, steady)
+        _round(client, bob, lambda n: rng.choice("AB"))
+        assert worker.run_one()  # trains round 1, renders round 2 with one repeat each
+        client.post(f"/api/studies/{sid}/iterations", headers=admin).raise_for_status()
+        second = _round(client, ann, steady)
+        _round(client, bob, lambda n: rng.choice("AB"))
+        assert len(first) == 2 and len(second) == 3
+        assert all(set(n) == set(first[0]) for n in second), "a repeat's payload must look like any other"
+        assert all(set(n["A"]) == set(first[0]["A"]) for n in second)
+        old_ids = {n[s]["trajectory_id"] for n in first for s in "AB"}
+        assert not old_ids & {n[s]["trajectory_id"] for n in second for s in "AB"}, "a repeat shows new ids"
+        firsts = {(str(n["A"]["poses"]), str(n["B"]["poses"])) for n in first}
+        assert sum((str(n["B"]["poses"]), str(n["A"]["poses"])) in firsts for n in second) == 1
+
+        assert worker.run_one()
+        summ = client.get(f"/api/studies/{sid}/summary", headers=admin).json()
+        assert summ["preferences_fitted"] == 8, "10 votes, of which 2 repeats: fitted 8"
+        rel = client.get(f"/api/studies/{sid}/reliability", headers=admin).json()
+        figs = {p["name"]: p["self_consistency"] for p in rel["participants"]}
+        assert figs["ann"] == {"same": 1, "of": 1, "rate": 1.0}
+        assert figs["bob"]["of"] == 1
+        rnd2 = client.get(f"/api/studies/{sid}/iterations/2", headers=admin).json()["queries"]
+        reps = [q for q in rnd2 if q["role"] == "repeat"]
+        assert len(reps) == 2 and all(q["repeat_of"] for q in reps)
+        body = client.get(f"/api/studies/{sid}/export", headers=admin).json()
+        assert {p["name"]: p["self_consistency"] for p in body["reliability"]["participants"]} == figs
+        assert sum(v["role"] == "repeat" for v in body["votes"]) == 2
+        assert client.get(f"/api/studies/{sid}/export?format=csv", headers=admin).text.splitlines()[0].endswith(
+            "role,repeat_of")
+
+    monkeypatch.chdir(tmp_path)
+    out = CliRunner().invoke(cli_app, ["study", "status", str(sid)],
+                             env={"PREFNAV_DATABASE_URL": f"sqlite:///{tmp_path / 'prefnav.db'}"}).output
+    assert "repeats 50% of earlier pairs" in out and "ann: self-consistency 100% (1 of 1)" in out, out
+
+
+def test_no_repeats_by_default(tmp_path):
+    admin = bearer(ADMIN)
+    with app_client(tmp_path) as client:
+        created = client.post("/api/studies", json={**STUDY, "repeat_share": None}, headers=admin).json()
+        assert created["settings"]["repeat_share"] == 0.0
+        sid = created["id"]
+        worker = Worker(client.app.state.db, Renderer("scripted"))
+        assert worker.run_one()
+        client.post(f"/api/studies/{sid}/iterations", headers=admin).raise_for_status()
+        for p in created["participants"]:
+            _round(client, p["token"], lambda n: "A")
+        assert worker.run_one()
+        rnd2 = client.get(f"/api/studies/{sid}/iterations/2", headers=admin).json()["queries"]
+        assert len(rnd2) == 4 and all(q["role"] is None for q in rnd2)
