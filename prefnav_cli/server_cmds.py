@@ -270,6 +270,11 @@ def study_status(
         typer.echo(f"  design: {svc.design_text(st['settings'])}")
         for p in rel["participants"] if (rel := rels.get(st["id"])) else []:
             typer.echo(f"  {p['name']}: {svc.reliability_text(p)}")
+        if rel := rels.get(st["id"]):
+            ag = rel["agreement"]
+            ci = "" if ag["ci95"] is None else f", 95% CI [{ag['ci95'][0]:.2f}, {ag['ci95'][1]:.2f}]"
+            alpha = "undefined" if ag["alpha"] is None else f"{ag['alpha']:.2f}"
+            typer.echo(f"  agreement between participants: alpha {alpha}{ci} over {ag['units']} pairs judged by more than one")
         if st["w_best"] is not None:
             typer.echo(f"  w_best: {svc.P.describe(st['w_best'])}")
         if st["job"] and st["job"]["error"] and st["job"]["status"] != "done":

@@ -51,6 +51,9 @@ class StudyCreate(BaseModel):
     repeat_share: float | None = Field(None, ge=0.0, le=0.5, description=(
         "Share of a participant's earlier pairs shown again in a later round with the sides swapped "
         "(0: none, as in the paper). Repeats measure self-consistency and are never fitted twice."))
+    shared_share: float | None = Field(None, ge=0.0, le=0.5, description=(
+        "Per participant, pairs another participant answered, as a share of the participant's own answered pairs, "
+        "shown in a later round (0: none): what the agreement between participants is computed on. Never fitted."))
     optimizer: OptimizerSettings | None = None
 
     @field_validator("name")

@@ -59,7 +59,7 @@ def study_settings(overrides: dict) -> dict:
     """Complete, validated settings of a new study (defaults + overrides)."""
     d = load(StudyDefaults).model_dump()
     d.update({"seed": 0, "auto_advance": False, "controller": None, "watch_to_vote": True, "optimizer": {},
-              "allow_equal": False, "repeat_share": 0.0})
+              "allow_equal": False, "repeat_share": 0.0, "shared_share": 0.0})
     d.update({k: v for k, v in overrides.items() if v is not None})
     return d
 
@@ -299,7 +299,8 @@ def allows_equal(study: Study) -> bool:
 def design_text(settings: dict) -> str:
     """The study's reliability settings in words (``prefnav study status``)."""
     parts = ["answers: A, B or about equal" if settings.get("allow_equal") else "answers: A or B (forced choice)",
-             f"repeats {float(settings.get('repeat_share') or 0):.0%} of earlier pairs"]
+             f"repeats {float(settings.get('repeat_share') or 0):.0%} of earlier pairs",
+             f"pairs of others {float(settings.get('shared_share') or 0):.0%}"]
     return "; ".join(parts)
 
 
@@ -530,17 +531,62 @@ def self_consistency(queries: list[Query]) -> dict:
     return {"same": same, "of": of, "rate": None if of == 0 else same / of}
 
 
-def reliability(session: Session, study: Study) -> dict:
-    """Reliability figures of the study's participants (``GET /api/studies/{id}/reliability``)."""
+def _unit_key(q: Query) -> tuple:
+    """A pair of runs: the env seed and the two w, whichever is w1 and whichever side showed it
+    (the optimiser may propose one pair of w twice in a round, rendered from two seeds: two
+    pairs of runs, which may rightly be judged apart)."""
+    return (q.env_seed, *sorted((tuple(np.round(q.w1, 9)), tuple(np.round(q.w2, 9)))))
+
+
+def _unit_value(q: Query) -> str:
+    """What the vote on ``q`` says in its unit's own order of the two w."""
+    o = outcome(q)
+    if o == EQUAL:
+        return o
+    win = q.w1 if o == "w1" else q.w2
+    return "first" if tuple(np.round(win, 9)) == _unit_key(q)[1] else "second"
+
+
+def reliability(session: Session, study: Study, model: bool = True) -> dict:
+    """Reliability figures (``GET /api/studies/{id}/reliability``, the export, ``study status``).
+
+    Per participant: self-consistency on their repeats; agreement of the current model (the
+    latest trained utility net) with their own decisive votes on the optimiser's pairs (the
+    share where mu of the chosen w is higher; in-sample: the net was fitted on them); the median
+    seconds from a pair's first showing to its vote. Per study: agreement between participants
+    on pairs answered by more than one (each participant's first answer), Krippendorff's alpha
+    for nominal data with a 95% bootstrap interval (:mod:`server.reliability`)."""
+    from server.reliability import alpha_with_ci
+
     qs = session.scalars(select(Query).options(selectinload(Query.vote))
                          .where(Query.study_id == study.id).order_by(Query.id)).all()
+    opt = load_optimizer(session, study)[0] if model else None
+    if opt is not None and opt.iteration == 0:
+        opt = None  # not trained yet: its mu is a prior draw
+    scored = [q for q in qs if q.kind == OPTIMIZE and q.role is None and q.vote is not None and not is_tie(q)]
+    agrees = {}
+    if opt is not None and scored:
+        wl = [_winner_loser(q) for q in scored]
+        mu_w, _ = opt.mean_std(np.array([w for w, _ in wl]))
+        mu_l, _ = opt.mean_std(np.array([lo for _, lo in wl]))
+        agrees = {q.id: bool(a > b) for q, a, b in zip(scored, mu_w, mu_l)}
     out = []
     for p in study.participants:
         mine = [q for q in qs if q.participant_id == p.id]
+        own = [agrees[q.id] for q in mine if q.id in agrees]
+        times = [(as_utc(q.vote.created_at) - as_utc(q.shown_at)).total_seconds()
+                 for q in mine if q.vote is not None and q.shown_at is not None]
         out.append({"name": p.name, "votes": sum(q.vote is not None for q in mine),
-                    "self_consistency": self_consistency(mine)})
-    return {"id": study.id, "settings": {k: study.settings.get(k) for k in ("allow_equal", "repeat_share")},
-            "participants": out}
+                    "self_consistency": self_consistency(mine),
+                    "model_agreement": {"same": sum(own), "of": len(own), "rate": sum(own) / len(own) if own else None},
+                    "median_judge_s": float(np.median(times)) if times else None})
+    units: dict[tuple, dict[int, str]] = {}
+    for q in qs:
+        if q.kind == OPTIMIZE and q.vote is not None and q.role in (None, "repeat"):
+            units.setdefault(_unit_key(q), {}).setdefault(q.participant_id, _unit_value(q))
+    agreement = alpha_with_ci([list(v.values()) for v in units.values()], seed=int(study.settings.get("seed", 0)))
+    return {"id": study.id, "participants": out, "agreement": agreement,
+            "settings": {k: study.settings.get(k) for k in ("allow_equal", "repeat_share", "shared_share")}}
 
 
 def _share(fig: dict) -> str:
@@ -549,7 +595,9 @@ def _share(fig: dict) -> str:
 
 def reliability_text(p: dict) -> str:
     """One participant's reliability figures in words (``prefnav study status ID``)."""
-    return f"self-consistency {_share(p['self_consistency'])}"
+    t = p["median_judge_s"]
+    return (f"self-consistency {_share(p['self_consistency'])}, model agreement {_share(p['model_agreement'])}, "
+            f"median time to judge {'-' if t is None else f'{t:.1f} s'}")
 
 
 def iso_utc(t: datetime | None) -> str | None:

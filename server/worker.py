@@ -192,26 +192,39 @@ class Worker:
         return rows
 
     def _repeat_rows(self, s, study: Study, participants) -> list[dict]:
-        """Repeats for the next round (``repeat_share``): per participant, as many of their earlier
+        """Repeats for the next round (``repeat_share``; ``shared_share``: other participants'
+        pairs, likewise counted against the participant's own answered pairs): per participant, as many of their earlier
         ordinary, voted pairs as bring their repeats to round(share x those pairs), each not
         repeated before, drawn at random; the same two runs again (copied into new trajectory
         rows, so no id gives them away), the sides swapped."""
         share = float(study.settings.get("repeat_share") or 0.0)
-        if share <= 0:
+        shared = float(study.settings.get("shared_share") or 0.0)
+        if share <= 0 and shared <= 0:
             return []
+        every = s.scalars(select(Query).where(Query.study_id == study.id, Query.kind == OPTIMIZE)).all()
+        answered = [q for q in every if q.role is None and q.vote is not None]
         rows = []
         for p in participants:
-            mine = s.scalars(select(Query).where(Query.participant_id == p.id, Query.kind == OPTIMIZE)).all()
-            originals = [q for q in mine if q.role is None and q.vote is not None]
-            repeated = {q.repeat_of for q in mine if q.role == "repeat"}
-            want = int(math.floor(share * len(originals) + 0.5)) - len(repeated)
-            fresh = [q for q in originals if q.id not in repeated]
-            for q in _blind.sample(fresh, max(0, min(want, len(fresh)))):
-                t1, t2 = s.get(Trajectory, q.traj1_id), s.get(Trajectory, q.traj2_id)
-                rows.append({"w1": q.w1, "w2": q.w2, "seed": q.env_seed, "first_is_a": not q.first_is_a,
-                             "t1_first": _blind.random() < 0.5, "t1": t1.data, "t2": t2.data,
-                             "participant_id": p.id, "controller": t1.controller, "role": "repeat",
-                             "repeat_of": q.id})
+            mine = [q for q in every if q.participant_id == p.id]
+            originals = [q for q in answered if q.participant_id == p.id]
+            repeats = {q.repeat_of for q in mine if q.role == "repeat"}
+            own_done = {q.id for q in originals} & repeats
+            others = [q for q in answered if q.participant_id != p.id]
+            # (pool, how many more, swap the sides): own repeats swap; another's pair (shared_share,
+            # for the agreement between participants) takes a fresh random side order.
+            for pool, share_of, swap in ((originals, share, True), (others, shared, False)):
+                if share_of <= 0:
+                    continue
+                done = own_done if swap else repeats - own_done
+                want = int(math.floor(share_of * len(originals) + 0.5)) - len(done)
+                fresh = [q for q in pool if q.id not in repeats]
+                for q in _blind.sample(fresh, max(0, min(want, len(fresh)))):
+                    t1, t2 = s.get(Trajectory, q.traj1_id), s.get(Trajectory, q.traj2_id)
+                    rows.append({"w1": q.w1, "w2": q.w2, "seed": q.env_seed,
+                                 "first_is_a": (not q.first_is_a) if swap else _blind.random() < 0.5,
+                                 "t1_first": _blind.random() < 0.5, "t1": t1.data, "t2": t2.data,
+                                 "participant_id": p.id, "controller": t1.controller, "role": "repeat",
+                                 "repeat_of": q.id})
         return rows
 
     @staticmethod

@@ -182,7 +182,7 @@
 
     renderParticipants(st);
     const key = [st.id, st.state, st.iteration, st.prepared, st.job && st.job.status].join("|");
-    if (key !== S.summaryKey) { S.summaryKey = key; renderSummary(st).catch(showError); }
+    if (key !== S.summaryKey) { S.summaryKey = key; renderSummary(st).catch(showError); renderReliability(st).catch(showError); }
     const votes = st.progress.reduce((a, p) => a + p.voted, 0);
     const qkey = key + "|" + votes + "|" + S.qIter;
     if (qkey !== S.queriesKey) { S.queriesKey = qkey; renderQueries(st).catch(showError); }
@@ -306,6 +306,20 @@
   function wText(name, v) {
     const u = PARAMS[name] ? PARAMS[name][2] : "";
     return `${v.toFixed(2)}${u ? " " + u : ""}`;
+  }
+
+  async function renderReliability(st) {
+    const rel = await api(`/api/studies/${st.id}/reliability`);
+    const share = (f) => f.of ? `${Math.round(100 * f.rate)}% (${f.same} of ${f.of})` : '<span class="muted">none yet</span>';
+    $("reliability").innerHTML = rel.participants.map((p) => `<tr><td>${esc(p.name)}</td><td class="num">${p.votes}</td>
+      <td>${share(p.self_consistency)}</td><td>${share(p.model_agreement)}</td>
+      <td class="num">${p.median_judge_s === null ? "—" : p.median_judge_s.toFixed(1) + " s"}</td></tr>`).join("");
+    const ag = rel.agreement, set = rel.settings;
+    $("rel-design").textContent = `"About equal" ${set.allow_equal ? "on" : "off"}; repeats ${Math.round(100 * (set.repeat_share || 0))}%` +
+      `; pairs of others ${Math.round(100 * (set.shared_share || 0))}%`;
+    $("rel-alpha").textContent = `Agreement between participants (${ag.statistic}): ` +
+      (ag.alpha === null ? "undefined" : ag.alpha.toFixed(2)) +
+      (ag.ci95 ? `, 95% CI [${ag.ci95[0].toFixed(2)}, ${ag.ci95[1].toFixed(2)}]` : "") + `, over ${ag.units} pairs judged by more than one.`;
   }
 
   async function renderSummary(st) {

@@ -48,6 +48,10 @@ def test_dashboard_creates_starts_and_shows_progress(browser, e2e_server, artifa
     expect(page.locator("#s-name")).to_contain_text("Cafe pilot")
     expect(page.locator("#links-notice")).to_be_visible()
     expect(page.locator("#participants button", has_text="Copy")).to_have_count(2)
+    # Issue 31: the reliability table, a row per participant, and the agreement's statistic.
+    expect(page.locator("#reliability tr")).to_have_count(2)
+    expect(page.locator("#rel-alpha")).to_contain_text("Krippendorff's alpha (nominal)")
+    expect(page.locator("#rel-design")).to_contain_text('"About equal" off; repeats 0%')
     start = page.locator("#btn-iteration")
     expect(start).to_have_text("Start iteration 1", timeout=60_000)
     expect(start).to_be_enabled()

@@ -105,3 +105,38 @@ def test_no_repeats_by_default(tmp_path):
         assert worker.run_one()
         rnd2 = client.get(f"/api/studies/{sid}/iterations/2", headers=admin).json()["queries"]
         assert len(rnd2) == 4 and all(q["role"] is None for q in rnd2)
+
+
+def test_reliability_figures_over_http(tmp_path, monkeypatch):
+    """Pairs of others (shared_share) give units judged by two participants: two participants who
+    answer the same of every pair agree perfectly (alpha 1); model agreement and the median time
+    to judge are per participant; all three are in the route, the export and `study status`."""
+    admin = bearer(ADMIN)
+    with app_client(tmp_path) as client:
+        r = client.post("/api/studies", json={**STUDY, "shared_share": 0.7}, headers=admin)
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "shared_share", r.text
+        created = client.post("/api/studies", json={**STUDY, "repeat_share": 0, "shared_share": 0.5},
+                              headers=admin).json()
+        sid, toks = created["id"], [p["token"] for p in created["participants"]]
+        worker = Worker(client.app.state.db, Renderer("scripted"))
+        assert worker.run_one()
+        def rule(nxt):  # both judge by one rule of what they see, whichever side shows it
+            return "A" if str(nxt["A"]["poses"]) >= str(nxt["B"]["poses"]) else "B"
+
+        for _ in range(2):
+            client.post(f"/api/studies/{sid}/iterations", headers=admin).raise_for_status()
+            for t in toks:
+                _round(client, t, rule)
+            assert worker.run_one()
+        rel = client.get(f"/api/studies/{sid}/reliability", headers=admin).json()
+        ag = rel["agreement"]
+        assert ag["statistic"] == "Krippendorff's alpha (nominal)" and ag["units"] == 2, ag
+        assert ag["alpha"] in (1.0, None)  # None only if every answer was the same value
+        for p in rel["participants"]:
+            assert p["model_agreement"]["of"] == 4 and p["median_judge_s"] is not None and p["median_judge_s"] >= 0
+        assert client.get(f"/api/studies/{sid}/export", headers=admin).json()["reliability"]["agreement"] == ag
+    monkeypatch.chdir(tmp_path)
+    out = CliRunner().invoke(cli_app, ["study", "status", str(sid)],
+                             env={"PREFNAV_DATABASE_URL": f"sqlite:///{tmp_path / 'prefnav.db'}"}).output
+    assert "agreement between participants: alpha" in out and "over 2 pairs judged by more than one" in out, out
+    assert "model agreement" in out and "median time to judge" in out, out
