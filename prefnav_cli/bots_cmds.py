@@ -32,6 +32,9 @@ app = typer.Typer()
 # The names of experiments.oracle.PARTICIPANTS, spelled out: importing that module pulls in torch
 # (seconds), and `--help` or a mistyped option must answer at once. A test keeps the two equal.
 UTILITIES = ("speedy", "cautious", "cafe")
+#: Inattentive participants: they do not look at the pair (a coin, or always side A).
+INATTENTIVE = ("random", "always-A")
+KINDS = UTILITIES + INATTENTIVE
 #: The demo study delivers drinks in the cafe, so its simulated participants care for that.
 DEFAULT_UTILITY = "cafe"
 
@@ -54,10 +57,27 @@ def utility_of(side: dict, name: str) -> float:
 
 def choose(pair: dict, name: str, noise: float, rng) -> str:
     """'A' or 'B' for a ``/api/me/next`` pair (Bradley-Terry at temperature ``noise``)."""
+    if name == "random":
+        return "A" if rng.random() < 0.5 else "B"
+    if name == "always-A":
+        return "A"
     from preference.synthetic import choose as bt_choose
 
     ua, ub = utility_of(pair["A"], name), utility_of(pair["B"], name)
     return "A" if bool(bt_choose(ua, ub, rng, temperature=noise)) else "B"
+
+
+def parse_crowd(crowd: str, n_tokens: int) -> list[str]:
+    """``"4:cafe,1:random"``: the kind of each token, in the order of the tokens."""
+    kinds = []
+    for part in crowd.split(","):
+        count, _, kind = part.strip().partition(":")
+        if not count.strip().isdigit() or kind.strip() not in KINDS:
+            raise ValueError(f"each part is COUNT:KIND with KIND one of {', '.join(KINDS)}; got {part.strip()!r}")
+        kinds += [kind.strip()] * int(count)
+    if len(kinds) != n_tokens:
+        raise ValueError(f"the crowd has {len(kinds)} bots, the tokens are {n_tokens}")
+    return kinds
 
 
 def read_tokens(links: Path | None, tokens: str | None, study: int | None) -> list[str]:
@@ -152,8 +172,9 @@ def run_bots(url: str, tokens: list[str], utility: str, *, study: int | None = N
     import httpx
     import numpy as np
 
-    if utility not in UTILITIES:
-        raise ValueError(f"unknown utility {utility!r}; one of {sorted(UTILITIES)}")
+    kinds = list(utility) if isinstance(utility, (list, tuple)) else [utility] * len(tokens)
+    if any(k not in KINDS for k in kinds) or len(kinds) != len(tokens):
+        raise ValueError(f"unknown utility in {utility!r}; one of {sorted(KINDS)}, one per token")
     if drive and (admin_token is None or study is None):
         raise ValueError("--drive needs --study and the admin token")
     rng = np.random.default_rng(seed)
@@ -166,21 +187,21 @@ def run_bots(url: str, tokens: list[str], utility: str, *, study: int | None = N
         except httpx.TransportError as exc:
             raise BotsError(f"lost the server at {http.base_url} while checking the tokens ({exc})") from None
         try:
-            _vote_until_done(http, tokens, utility, stats, rng, study=study, noise=noise, admin=admin, drive=drive,
+            _vote_until_done(http, tokens, kinds, stats, rng, study=study, noise=noise, admin=admin, drive=drive,
                              until=until, poll_s=poll_s, deadline=deadline, timeout_s=timeout_s, echo=echo)
         except httpx.TransportError as exc:
             raise BotsError(f"lost the server at {http.base_url} after {stats['votes']} votes ({exc})") from None
     return stats
 
 
-def _vote_until_done(http, tokens, utility, stats, rng, *, study, noise, admin, drive, until, poll_s, deadline,
+def _vote_until_done(http, tokens, kinds, stats, rng, *, study, noise, admin, drive, until, poll_s, deadline,
                      timeout_s, echo) -> None:
     """The bots' loop: each pass, every bot with a pair votes; with ``drive`` an idle pass moves
     the study on. Counts go into ``stats``."""
     while time.monotonic() < deadline:
         voted = 0
         done = 0
-        for tok in tokens:
+        for tok, kind in zip(tokens, kinds):
             auth = {"Authorization": f"Bearer {tok}"}
             body = _checked(http.get("/api/me/next", headers=auth), "GET /api/me/next").json()
             if body["status"] == "done":
@@ -188,7 +209,7 @@ def _vote_until_done(http, tokens, utility, stats, rng, *, study, noise, admin, 
                 continue
             if body["status"] != "pair":
                 continue
-            choice = choose(body, utility, noise, rng)
+            choice = choose(body, kind, noise, rng)
             r = http.post("/api/me/votes", headers=auth,
                           json={"query_id": body["query_id"], "choice": choice, "request_id": f"bot-{uuid.uuid4()}"})
             if r.status_code == 409:  # answered meanwhile (another tab, another bot run)
@@ -229,7 +250,10 @@ def _vote_until_done(http, tokens, utility, stats, rng, *, study, noise, admin, 
 @app.command("bots")
 def bots(
     study: int = typer.Option(..., "--study", help="Study id."),
-    utility: str = typer.Option(DEFAULT_UTILITY, "--utility", help="Hidden utility: speedy, cautious or cafe."),
+    utility: str = typer.Option(DEFAULT_UTILITY, "--utility",
+                                help="Hidden utility: speedy, cautious or cafe; or an inattentive kind: random or always-A."),
+    crowd: Optional[str] = typer.Option(None, "--crowd", help="A mixed crowd, e.g. 4:cafe,1:random: the kind of each "
+                                                              "token in order (instead of --utility)."),
     noise: float = typer.Option(0.3, "--noise", min=0.0, help="Bradley-Terry temperature in utility units (0: noiseless)."),
     url: Optional[str] = typer.Option(None, "--url", help="Server URL (default PREFNAV_PUBLIC_URL or http://HOST:PORT)."),
     links: Optional[Path] = typer.Option(None, "--links", exists=True, dir_okay=False,
@@ -244,8 +268,8 @@ def bots(
     timeout: float = typer.Option(3600.0, "--timeout", help="Give up after this many seconds."),
 ):
     """Simulated participants: vote on every pair with a hidden utility, through the HTTP API."""
-    if utility not in UTILITIES:
-        raise typer.BadParameter(f"one of {', '.join(UTILITIES)}", param_hint="--utility")
+    if utility not in KINDS:
+        raise typer.BadParameter(f"one of {', '.join(KINDS)}", param_hint="--utility")
     if until not in ("done", "round"):
         raise typer.BadParameter("done or round", param_hint="--until")
     if drive and not admin_token:
@@ -260,9 +284,15 @@ def bots(
 
         url = os.environ.get("PREFNAV_PUBLIC_URL") or Settings().base_url
     toks = read_tokens(links, tokens, study)
+    kinds = utility
+    if crowd is not None:
+        try:
+            kinds = parse_crowd(crowd, len(toks))
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--crowd") from None
     typer.echo(f"bots: {len(toks)} participants of study {study}, utility {utility}, noise {noise}, server {url}")
     try:
-        stats = run_bots(url, toks, utility, study=study, noise=noise, admin_token=admin_token, drive=drive,
+        stats = run_bots(url, toks, kinds, study=study, noise=noise, admin_token=admin_token, drive=drive,
                          until=until, seed=seed, timeout_s=timeout, echo=typer.echo)
     except BotsInputError as exc:
         raise typer.BadParameter(str(exc), param_hint=exc.option) from None
