@@ -54,6 +54,11 @@ class StudyCreate(BaseModel):
     shared_share: float | None = Field(None, ge=0.0, le=0.5, description=(
         "Per participant, pairs another participant answered, as a share of the participant's own answered pairs, "
         "shown in a later round (0: none): what the agreement between participants is computed on. Never fitted."))
+    attention_rate: float | None = Field(None, ge=0.0, le=0.5, description=(
+        "Share of a participant's pairs that are attention checks (0: none, as in the paper): one side a clean run, "
+        "the other the same run with every robot frozen a third of the way in. Never fitted."))
+    attention_fail_share: float | None = Field(None, ge=0.0, le=1.0, description=(
+        "A participant is flagged when more than this share of their answered attention checks failed (default 0.25)."))
     optimizer: OptimizerSettings | None = None
 
     @field_validator("name")

@@ -59,7 +59,8 @@ def study_settings(overrides: dict) -> dict:
     """Complete, validated settings of a new study (defaults + overrides)."""
     d = load(StudyDefaults).model_dump()
     d.update({"seed": 0, "auto_advance": False, "controller": None, "watch_to_vote": True, "optimizer": {},
-              "allow_equal": False, "repeat_share": 0.0, "shared_share": 0.0})
+              "allow_equal": False, "repeat_share": 0.0, "shared_share": 0.0,
+              "attention_rate": 0.0, "attention_fail_share": 0.25})
     d.update({k: v for k, v in overrides.items() if v is not None})
     return d
 
@@ -300,7 +301,9 @@ def design_text(settings: dict) -> str:
     """The study's reliability settings in words (``prefnav study status``)."""
     parts = ["answers: A, B or about equal" if settings.get("allow_equal") else "answers: A or B (forced choice)",
              f"repeats {float(settings.get('repeat_share') or 0):.0%} of earlier pairs",
-             f"pairs of others {float(settings.get('shared_share') or 0):.0%}"]
+             f"pairs of others {float(settings.get('shared_share') or 0):.0%}",
+             f"attention checks {float(settings.get('attention_rate') or 0):.0%} of pairs "
+             f"(flagged above {float(settings.get('attention_fail_share', 0.25)):.0%} failed)"]
     return "; ".join(parts)
 
 
@@ -556,6 +559,7 @@ def reliability(session: Session, study: Study, model: bool = True) -> dict:
     seconds from a pair's first showing to its vote. Per study: agreement between participants
     on pairs answered by more than one (each participant's first answer), Krippendorff's alpha
     for nominal data with a 95% bootstrap interval (:mod:`server.reliability`)."""
+    from server import attention
     from server.reliability import alpha_with_ci
 
     qs = session.scalars(select(Query).options(selectinload(Query.vote))
@@ -579,14 +583,16 @@ def reliability(session: Session, study: Study, model: bool = True) -> dict:
         out.append({"name": p.name, "votes": sum(q.vote is not None for q in mine),
                     "self_consistency": self_consistency(mine),
                     "model_agreement": {"same": sum(own), "of": len(own), "rate": sum(own) / len(own) if own else None},
-                    "median_judge_s": float(np.median(times)) if times else None})
+                    "median_judge_s": float(np.median(times)) if times else None,
+                    "attention": attention.figures(mine, float(study.settings.get("attention_fail_share", 0.25)))})
     units: dict[tuple, dict[int, str]] = {}
     for q in qs:
         if q.kind == OPTIMIZE and q.vote is not None and q.role in (None, "repeat"):
             units.setdefault(_unit_key(q), {}).setdefault(q.participant_id, _unit_value(q))
     agreement = alpha_with_ci([list(v.values()) for v in units.values()], seed=int(study.settings.get("seed", 0)))
     return {"id": study.id, "participants": out, "agreement": agreement,
-            "settings": {k: study.settings.get(k) for k in ("allow_equal", "repeat_share", "shared_share")}}
+            "settings": {k: study.settings.get(k) for k in ("allow_equal", "repeat_share", "shared_share",
+                                                                  "attention_rate", "attention_fail_share")}}
 
 
 def _share(fig: dict) -> str:
@@ -596,8 +602,10 @@ def _share(fig: dict) -> str:
 def reliability_text(p: dict) -> str:
     """One participant's reliability figures in words (``prefnav study status ID``)."""
     t = p["median_judge_s"]
+    a = p["attention"]
+    checks = "none yet" if not a["of"] else f"{a['passed']} of {a['of']} passed" + (", FLAGGED" if a["flagged"] else "")
     return (f"self-consistency {_share(p['self_consistency'])}, model agreement {_share(p['model_agreement'])}, "
-            f"median time to judge {'-' if t is None else f'{t:.1f} s'}")
+            f"median time to judge {'-' if t is None else f'{t:.1f} s'}, attention checks {checks}")
 
 
 def iso_utc(t: datetime | None) -> str | None:

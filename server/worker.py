@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from sqlalchemy import select, update
 
+from server import attention
 from server.db import Database
 from server.models import Job, OptimizerState, Participant, Query, Study, Trajectory, as_utc, utcnow
 from server.render import Renderer
@@ -44,6 +45,9 @@ MAX_RETRY_WAIT_S = 300.0
 #: Room for each iteration's queries: up to 100 participants x 20 pairs (``server.schemas``).
 #: With 1000, iteration k's query 1000 + i had iteration k+1's query i's seed.
 ROUND_STRIDE = 2000
+#: Attention checks' env seeds: ``ATTENTION_BASE + iteration * ROUND_STRIDE + j``, between the
+#: optimisation rounds' (< 102,000) and the validation's (>= 500,000).
+ATTENTION_BASE = 300_000
 
 
 def env_seed(study: Study, kind: str, iteration: int, index: int) -> int:
@@ -227,6 +231,43 @@ class Worker:
                                  "repeat_of": q.id})
         return rows
 
+    def _attention_rows(self, job: Job, study: Study, iteration: int, participants, rows: list[dict]) -> list[dict]:
+        """Attention checks for a round (``attention_rate``; :mod:`server.attention`): per
+        participant, as many as bring their checks to the rate of their pairs, each at the w of
+        one of their pairs of this round (drawn at random), the clean run beside the same run
+        frozen, rendered from a seed of its own like any pair."""
+        rate = float(study.settings.get("attention_rate") or 0.0)
+        if rate <= 0:
+            return []
+        with self.db.read_session() as s:
+            every = s.scalars(select(Query).where(Query.study_id == study.id, Query.kind == OPTIMIZE,
+                                                  Query.iteration < iteration)).all()
+        plan = []  # (participant id, w)
+        for p in participants:
+            now = [r for r in rows if r["participant_id"] == p.id]
+            ordinary = sum(q.participant_id == p.id and q.role != attention.ROLE for q in every) + len(now)
+            checks = sum(q.participant_id == p.id and q.role == attention.ROLE for q in every)
+            for _ in range(attention.checks_due(rate, ordinary, checks)):
+                r = _blind.choice(now) if now else None
+                w = (r["w1"] if _blind.random() < 0.5 else r["w2"]) if r else [float(x) for x in P.sample(
+                    np.random.default_rng(_blind.getrandbits(32)), 1)[0]]
+                plan.append((p.id, w))
+        if not plan:
+            return []
+        controller = study.settings.get("controller")
+        renderer = Renderer(controller, self.renderer.policy_path) if controller and controller != self.renderer.kind \
+            else self.renderer
+        seeds = [ATTENTION_BASE + env_seed(study, OPTIMIZE, iteration, j) for j in range(len(plan))]
+        rendered = renderer.render_pairs(study.settings["layout"], [(w, w) for _, w in plan],
+                                         int(study.settings["agents"]), int(study.settings["steps"]), seeds)
+        out = []
+        for (pid, w), (clean, _), seed in zip(plan, rendered, seeds):
+            out.append({"w1": list(w), "w2": list(w), "seed": seed, "first_is_a": _blind.random() < 0.5,
+                        "t1_first": _blind.random() < 0.5, "t1": clean.to_bytes(),
+                        "t2": attention.frozen(clean).to_bytes(), "participant_id": pid,
+                        "controller": renderer.kind, "role": attention.ROLE})
+        return out
+
     @staticmethod
     def _mix(rows: list[dict], extra: list[dict]) -> list[dict]:
         """A round's pairs with its repeats (and checks) among them, in a random order: where a
@@ -278,6 +319,7 @@ class Worker:
         if not stored:
             opt = PreferenceOptimizer(optimizer_config(study.settings, len(participants)), seed=int(study.settings.get("seed", 0)))
         rows = self._render_queries(job, study, OPTIMIZE, 1, opt.propose(), participants)
+        rows = self._mix(rows, self._attention_rows(job, study, 1, participants, rows))
         state0 = None if stored else _serialise(opt)  # after propose(), as it was stored before
         with self.db.session() as s:
             if state0 is not None and s.scalar(select(OptimizerState.id).where(
@@ -320,7 +362,8 @@ class Worker:
             if not done_before:
                 rows = self._render_queries(job, study, OPTIMIZE, k + 1, opt.propose(), participants)
                 with self.db.read_session() as s:
-                    rows = self._mix(rows, self._repeat_rows(s, study, participants))
+                    extra = self._repeat_rows(s, study, participants)
+                rows = self._mix(rows, extra + self._attention_rows(job, study, k + 1, participants, rows))
         with self.db.session() as s:
             st = s.get(Study, study.id)
             if rows:

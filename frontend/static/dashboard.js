@@ -313,10 +313,12 @@
     const share = (f) => f.of ? `${Math.round(100 * f.rate)}% (${f.same} of ${f.of})` : '<span class="muted">none yet</span>';
     $("reliability").innerHTML = rel.participants.map((p) => `<tr><td>${esc(p.name)}</td><td class="num">${p.votes}</td>
       <td>${share(p.self_consistency)}</td><td>${share(p.model_agreement)}</td>
-      <td class="num">${p.median_judge_s === null ? "—" : p.median_judge_s.toFixed(1) + " s"}</td></tr>`).join("");
+      <td class="num">${p.median_judge_s === null ? "—" : p.median_judge_s.toFixed(1) + " s"}</td>
+      <td class="attention">${p.attention.of ? `${p.attention.passed} of ${p.attention.of} passed` : '<span class="muted">none yet</span>'}${p.attention.flagged ? ' <strong class="flagged">flagged</strong>' : ""}</td></tr>`).join("");
     const ag = rel.agreement, set = rel.settings;
     $("rel-design").textContent = `"About equal" ${set.allow_equal ? "on" : "off"}; repeats ${Math.round(100 * (set.repeat_share || 0))}%` +
-      `; pairs of others ${Math.round(100 * (set.shared_share || 0))}%`;
+      `; pairs of others ${Math.round(100 * (set.shared_share || 0))}%` +
+      `; attention checks ${Math.round(100 * (set.attention_rate || 0))}% (flagged above ${Math.round(100 * (set.attention_fail_share ?? 0.25))}% failed)`;
     $("rel-alpha").textContent = `Agreement between participants (${ag.statistic}): ` +
       (ag.alpha === null ? "undefined" : ag.alpha.toFixed(2)) +
       (ag.ci95 ? `, 95% CI [${ag.ci95[0].toFixed(2)}, ${ag.ci95[1].toFixed(2)}]` : "") + `, over ${ag.units} pairs judged by more than one.`;
