@@ -305,6 +305,39 @@ def study_retry(study_id: int = typer.Argument(..., min=1, help="The study whose
                "a running server's worker picks it up at its next poll")
 
 
+def _change_exclusion(study_id: int, name: str, excluded: bool, reason: str | None) -> None:
+    from server import services as svc
+    from server.errors import Conflict, NotFound
+
+    db = _study_db()
+    try:
+        with db.session() as s:
+            entry = svc.set_excluded(s, study_id, name, excluded, reason)
+    except NotFound as exc:
+        raise typer.BadParameter(exc.message, param_hint="STUDY_ID/NAME") from None
+    except Conflict as exc:
+        typer.echo(f"prefnav study {'exclude' if excluded else 'include'}: {exc.message}", err=True)
+        raise typer.Exit(1) from None
+    finally:
+        db.dispose()
+    typer.echo(f"study {study_id}: {entry['participant']}'s votes are {'excluded from' if excluded else 'included in'} "
+               f"the next training (logged at {entry['at']})")
+
+
+@study_app.command("exclude")
+def study_exclude(study_id: int = typer.Argument(..., min=1), name: str = typer.Argument(..., help="The participant's name."),
+                  reason: Optional[str] = typer.Option(None, "--reason", help="A note kept in the log.")):
+    """Leave a participant's votes out of the next training (the change is logged; `include` undoes it)."""
+    _change_exclusion(study_id, name, True, reason)
+
+
+@study_app.command("include")
+def study_include(study_id: int = typer.Argument(..., min=1), name: str = typer.Argument(..., help="The participant's name."),
+                  reason: Optional[str] = typer.Option(None, "--reason", help="A note kept in the log.")):
+    """Take an excluded participant's votes into the next training again (logged)."""
+    _change_exclusion(study_id, name, False, reason)
+
+
 app.add_typer(study_app, name="study")
 
 

@@ -19,7 +19,7 @@ from starlette.concurrency import run_in_threadpool
 from server import services as svc
 from server.models import Participant, Query, Study, Trajectory as TrajRow
 from server.render import participant_view
-from server.schemas import MeOut, NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn, VoteOut
+from server.schemas import ExclusionChange, MeOut, NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn, VoteOut
 from server.security import token_matches
 from sim.trajectory import Trajectory
 
@@ -200,6 +200,26 @@ def reliability(study_id: StudyId, session: ReadSessionDep, _: AdminDep) -> dict
     return svc.reliability(session, svc.get_study(session, study_id))
 
 
+@router.post("/studies/{study_id}/exclusions", tags=["experimenter"])
+def change_exclusion(study_id: StudyId, body: ExclusionChange, session: SessionDep, _: AdminDep) -> dict:
+    """Exclude a participant's votes from the next training, or include them again; the change is
+    logged (``GET .../exclusions``, the export). The next training job rebuilds D_preference from
+    the votes of the participants included then. 404: no such participant; 409: already so, or
+    nobody would be left included."""
+    entry = svc.set_excluded(session, study_id, body.participant, body.excluded, body.reason)
+    session.commit()
+    return entry
+
+
+@router.get("/studies/{study_id}/exclusions", tags=["experimenter"])
+def exclusions(study_id: StudyId, session: ReadSessionDep, _: AdminDep) -> dict:
+    """The log of exclusions and inclusions, oldest first, and who is excluded now."""
+    study = svc.get_study(session, study_id)
+    out = svc.excluded_ids(session, study.id)
+    return {"id": study.id, "log": svc.exclusion_log(session, study),
+            "excluded": [p.name for p in study.participants if p.id in out]}
+
+
 #: A cell starting with one of these is a formula to Excel, LibreOffice and Google Sheets
 #: (OWASP's CSV injection rule): a participant's ``request_id`` of ``=HYPERLINK(...)`` became a
 #: link in the experimenter's sheet.
@@ -220,12 +240,13 @@ def export(study_id: StudyId, session: ReadSessionDep, _: AdminDep, format: Lite
     if format == "json":
         body = {"study": {"id": study.id, "name": study.name, "settings": study.settings, "w_best": study.w_best},
                 "votes": votes, "validation": svc.validation_result(session, study),
-                "reliability": svc.reliability(session, study)}
+                "reliability": svc.reliability(session, study), "exclusions": svc.exclusion_log(session, study)}
         return Response(json.dumps(body, indent=1), media_type="application/json",
                         headers={"Content-Disposition": f'attachment; filename="study-{study.id}.json"'})
     buf = io.StringIO()
     cols = ["query_id", "kind", "iteration", "index", "participant", "choice", "first_is_a", "env_seed",
-            *[f"w_A_{n}" for n in svc.P.NAMES], *[f"w_B_{n}" for n in svc.P.NAMES], "shown_at", "voted_at", "request_id", "role", "repeat_of"]
+            *[f"w_A_{n}" for n in svc.P.NAMES], *[f"w_B_{n}" for n in svc.P.NAMES], "shown_at", "voted_at", "request_id", "role", "repeat_of",
+            "participant_excluded"]
     wr = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
     wr.writeheader()
     for v in votes:

@@ -77,6 +77,19 @@ class StudyCreate(BaseModel):
         return names
 
 
+class ExclusionChange(BaseModel):
+    """Exclude a participant's votes from the next training (``excluded`` true) or include them again."""
+    model_config = ConfigDict(extra="forbid")
+    participant: str = Field(min_length=1, max_length=100, description="The participant's name in the study.")
+    excluded: bool
+    reason: str | None = Field(None, max_length=500, description="The experimenter's note, kept in the log.")
+
+    @field_validator("reason")
+    @classmethod
+    def _reason(cls, v: str | None) -> str | None:
+        return None if v is None else _plain_text(v, "the reason")
+
+
 class ParticipantLink(BaseModel):
     name: str
     token: str

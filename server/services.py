@@ -22,7 +22,8 @@ from sqlalchemy.orm import Session, selectinload
 
 from server.config import StudyDefaults, load
 from server.errors import Conflict, InvalidInput, NotFound
-from server.models import AppSecret, Job, OptimizerState, Participant, Query, Study, Vote, as_utc, utcnow
+from server.models import (AppSecret, Job, OptimizerState, Participant, ParticipantExclusion, Query, Study, Vote, as_utc,
+                           utcnow)
 from server.security import hash_token, new_token
 from sim import params as P
 
@@ -374,6 +375,61 @@ def preferences_of(session: Session, study_id: int, iteration: int) -> list[tupl
     return [_winner_loser(q) for q in qs if q.vote is not None and not is_tie(q)]
 
 
+def training_preferences(session: Session, study_id: int, iteration: int) -> list[tuple[list, list]]:
+    """D_preference as the training job of ``iteration`` rebuilds it: the decisive votes on the
+    optimiser's own pairs (no repeat, no check, no tie) of rounds 1 to ``iteration``, in round and
+    pair order, of the participants included now (:func:`excluded_ids`). With nobody excluded it
+    is the D_preference of the stored optimizer plus round ``iteration``'s votes, in the same order."""
+    out_ids = excluded_ids(session, study_id)
+    qs = session.scalars(select(Query).options(selectinload(Query.vote))
+                         .where(Query.study_id == study_id, Query.kind == OPTIMIZE, Query.iteration <= iteration,
+                                Query.role.is_(None)).order_by(Query.iteration, Query.index)).all()
+    return [_winner_loser(q) for q in qs if q.vote is not None and not is_tie(q) and q.participant_id not in out_ids]
+
+
+# ---------------------------------------------------------------- exclusion
+
+def excluded_ids(session: Session, study_id: int) -> set[int]:
+    """Participants whose votes the next training leaves out: those whose latest change is an exclusion."""
+    latest: dict[int, bool] = {}
+    for row in session.scalars(select(ParticipantExclusion).where(ParticipantExclusion.study_id == study_id)
+                               .order_by(ParticipantExclusion.id)):
+        latest[row.participant_id] = row.excluded
+    return {pid for pid, out in latest.items() if out}
+
+
+def set_excluded(session: Session, study_id: int, name: str, excluded: bool, reason: str | None = None) -> dict:
+    """Exclude a participant's votes from the next training (``excluded``) or include them again;
+    logged. 404: no such participant; 409: already so, or it would leave no one included."""
+    study = get_study(session, study_id, lock=True)
+    p = next((p for p in study.participants if p.name == name), None)
+    if p is None:
+        raise NotFound(f"study {study_id} has no participant of that name")
+    out = excluded_ids(session, study_id)
+    if (p.id in out) == excluded:
+        raise Conflict(f"the participant is already {'excluded' if excluded else 'included'}",
+                       excluded=excluded)
+    if excluded and len(out | {p.id}) >= len(study.participants):
+        raise Conflict("excluding this participant would leave no votes to train on")
+    row = ParticipantExclusion(study_id=study_id, participant_id=p.id, excluded=excluded, reason=reason)
+    session.add(row)
+    session.flush()
+    return exclusion_entry(row, p.name)
+
+
+def exclusion_entry(row: ParticipantExclusion, name: str) -> dict:
+    return {"id": row.id, "participant": name, "excluded": row.excluded, "reason": row.reason,
+            "at": iso_utc(row.created_at)}
+
+
+def exclusion_log(session: Session, study: Study) -> list[dict]:
+    """Every change, oldest first (the export's ``exclusions``, ``GET .../exclusions``)."""
+    names = {p.id: p.name for p in study.participants}
+    return [exclusion_entry(r, names.get(r.participant_id, "?"))
+            for r in session.scalars(select(ParticipantExclusion).where(ParticipantExclusion.study_id == study.id)
+                                     .order_by(ParticipantExclusion.id))]
+
+
 def latest_job(session: Session, study_id: int) -> Job | None:
     return session.scalars(select(Job).where(Job.study_id == study_id).order_by(Job.id.desc())).first()
 
@@ -493,6 +549,7 @@ def summary(session: Session, study: Study) -> dict:
 
 def export_votes(session: Session, study: Study) -> list[dict]:
     rows = []
+    out_ids = excluded_ids(session, study.id)
     qs = session.scalars(select(Query).where(Query.study_id == study.id).order_by(Query.kind, Query.iteration, Query.index)).all()
     for q in qs:
         if q.vote is None:
@@ -505,7 +562,7 @@ def export_votes(session: Session, study: Study) -> list[dict]:
             "w_winner": win, "first_is_a": q.first_is_a, "env_seed": q.env_seed,
             "trajectory_A": sides(q)[0], "trajectory_B": sides(q)[1],
             "shown_at": iso_utc(q.shown_at), "voted_at": iso_utc(q.vote.created_at), "request_id": q.vote.request_id,
-            "role": q.role, "repeat_of": q.repeat_of,
+            "role": q.role, "repeat_of": q.repeat_of, "participant_excluded": q.participant_id in out_ids,
         })
     return rows
 
@@ -568,6 +625,7 @@ def reliability(session: Session, study: Study, model: bool = True) -> dict:
     if opt is not None and opt.iteration == 0:
         opt = None  # not trained yet: its mu is a prior draw
     scored = [q for q in qs if q.kind == OPTIMIZE and q.role is None and q.vote is not None and not is_tie(q)]
+    out_ids = excluded_ids(session, study.id)
     agrees = {}
     if opt is not None and scored:
         wl = [_winner_loser(q) for q in scored]
@@ -584,7 +642,8 @@ def reliability(session: Session, study: Study, model: bool = True) -> dict:
                     "self_consistency": self_consistency(mine),
                     "model_agreement": {"same": sum(own), "of": len(own), "rate": sum(own) / len(own) if own else None},
                     "median_judge_s": float(np.median(times)) if times else None,
-                    "attention": attention.figures(mine, float(study.settings.get("attention_fail_share", 0.25)))})
+                    "attention": attention.figures(mine, float(study.settings.get("attention_fail_share", 0.25))),
+                    "excluded": p.id in out_ids})
     units: dict[tuple, dict[int, str]] = {}
     for q in qs:
         if q.kind == OPTIMIZE and q.vote is not None and q.role in (None, "repeat"):
@@ -605,7 +664,8 @@ def reliability_text(p: dict) -> str:
     a = p["attention"]
     checks = "none yet" if not a["of"] else f"{a['passed']} of {a['of']} passed" + (", FLAGGED" if a["flagged"] else "")
     return (f"self-consistency {_share(p['self_consistency'])}, model agreement {_share(p['model_agreement'])}, "
-            f"median time to judge {'-' if t is None else f'{t:.1f} s'}, attention checks {checks}")
+            f"median time to judge {'-' if t is None else f'{t:.1f} s'}, attention checks {checks}"
+            + ("; EXCLUDED from training" if p.get("excluded") else ""))
 
 
 def iso_utc(t: datetime | None) -> str | None:

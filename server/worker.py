@@ -28,7 +28,8 @@ from server import attention
 from server.db import Database
 from server.models import Job, OptimizerState, Participant, Query, Study, Trajectory, as_utc, utcnow
 from server.render import Renderer
-from server.services import OPTIMIZE, VALIDATION, has_validation, load_optimizer, optimizer_config, preferences_of
+from server.services import (OPTIMIZE, VALIDATION, has_validation, load_optimizer, optimizer_config,
+                             training_preferences)
 from sim import params as P
 
 log = logging.getLogger("prefnav.worker")
@@ -340,13 +341,20 @@ class Worker:
             trained = opt is not None
             if not trained:
                 opt, _ = load_optimizer(s, study, k - 1)
-            prefs = preferences_of(s, study.id, k)
+            prefs = training_preferences(s, study.id, k)
             participants = self._participants(s, study.id)
         if opt is None:
             raise RuntimeError(f"no optimizer state for iteration {k - 1}")
         if not trained:
-            for win, lose in prefs:
-                opt.record(np.array(win), np.array(lose))
+            # D_preference rebuilt from the votes (server.services.training_preferences): an
+            # excluded participant's earlier votes leave it, an included one's come back. The
+            # net itself goes on from its last posterior (it is warm-started; n_update steps on
+            # the rebuilt data then fit it).
+            state = opt.state_dict()
+            empty = np.empty((0, P.DIM))
+            state["w_win"] = np.array([w for w, _ in prefs], dtype=float).reshape(-1, P.DIM) if prefs else empty
+            state["w_lose"] = np.array([lo for _, lo in prefs], dtype=float).reshape(-1, P.DIM) if prefs else empty
+            opt.load_state_dict(state)
             self._progress(job.id, 0.05)
             opt.advance()
             best = opt.best()

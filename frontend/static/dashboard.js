@@ -314,7 +314,7 @@
     $("reliability").innerHTML = rel.participants.map((p) => `<tr><td>${esc(p.name)}</td><td class="num">${p.votes}</td>
       <td>${share(p.self_consistency)}</td><td>${share(p.model_agreement)}</td>
       <td class="num">${p.median_judge_s === null ? "—" : p.median_judge_s.toFixed(1) + " s"}</td>
-      <td class="attention">${p.attention.of ? `${p.attention.passed} of ${p.attention.of} passed` : '<span class="muted">none yet</span>'}${p.attention.flagged ? ' <strong class="flagged">flagged</strong>' : ""}</td></tr>`).join("");
+      <td class="attention">${p.attention.of ? `${p.attention.passed} of ${p.attention.of} passed` : '<span class="muted">none yet</span>'}${p.attention.flagged ? ' <strong class="flagged">flagged</strong>' : ""}${p.excluded ? ' <em class="excluded">excluded from training</em>' : ""}</td></tr>`).join("");
     const ag = rel.agreement, set = rel.settings;
     $("rel-design").textContent = `"About equal" ${set.allow_equal ? "on" : "off"}; repeats ${Math.round(100 * (set.repeat_share || 0))}%` +
       `; pairs of others ${Math.round(100 * (set.shared_share || 0))}%` +

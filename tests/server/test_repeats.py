@@ -82,8 +82,8 @@ def test_repeats_come_back_swapped_are_reported_and_never_fitted(tmp_path, monke
         body = client.get(f"/api/studies/{sid}/export", headers=admin).json()
         assert {p["name"]: p["self_consistency"] for p in body["reliability"]["participants"]} == figs
         assert sum(v["role"] == "repeat" for v in body["votes"]) == 2
-        assert client.get(f"/api/studies/{sid}/export?format=csv", headers=admin).text.splitlines()[0].endswith(
-            "role,repeat_of")
+        assert client.get(f"/api/studies/{sid}/export?format=csv", headers=admin).text.splitlines()[0].split(",")[-3:-1] == [
+            "role", "repeat_of"]
 
     monkeypatch.chdir(tmp_path)
     out = CliRunner().invoke(cli_app, ["study", "status", str(sid)],
