@@ -30,8 +30,9 @@ def alpha_loss(log_alpha, logp, target_entropy):
 class SAC:
     """Networks, target copies, optimisers and the update on replayed sequences."""
 
-    def __init__(self, cfg: TrainConfig):
+    def __init__(self, cfg: TrainConfig, device: str | torch.device = "cpu"):
         self.cfg = cfg
+        self.device = torch.device(device)
         self.actor = Actor(cfg.net)
         if cfg.privileged_critic:
             self.q1, self.q2 = StateCritic(cfg.net, privileged.DIM), StateCritic(cfg.net, privileged.DIM)
@@ -45,7 +46,9 @@ class SAC:
         self.actor_avg = copy.deepcopy(self.actor)
         for p in self.actor_avg.parameters():
             p.requires_grad_(False)
-        self.log_alpha = torch.tensor(float(torch.tensor(cfg.init_alpha).log()), requires_grad=True)
+        for net in (self.actor, self.actor_avg, self.q1, self.q2, self.q1_t, self.q2_t):
+            net.to(self.device)
+        self.log_alpha = torch.tensor(float(torch.tensor(cfg.init_alpha).log()), requires_grad=True, device=self.device)
         # The update is overhead-bound (hundreds of tiny ops): fused Adam and multi-tensor
         # averaging apply one step to every parameter at once (fused Adam: ~5 % more updates/s).
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, fused=True)
@@ -61,7 +64,7 @@ class SAC:
         return self.log_alpha.exp().detach().clamp_min(self.cfg.min_alpha)
 
     def _zeros(self, batch: int) -> torch.Tensor:
-        return torch.zeros(1, batch, self.cfg.net.gru_hidden)
+        return torch.zeros(1, batch, self.cfg.net.gru_hidden, device=self.device)
 
     def update(self, obs, w, act, rew, priv=None) -> dict[str, float]:
         """One gradient step on sequences: obs/w/priv ``(B, burn+L+1, .)``, act ``(B, burn+L, 2)``, rew ``(B, burn+L)``."""
@@ -69,7 +72,7 @@ class SAC:
             return self._update_privileged(obs, w, act, rew, priv)
         cfg = self.cfg
         b = cfg.burn_in
-        obs, w, act, rew = (torch.as_tensor(x) for x in (obs, w, act, rew))
+        obs, w, act, rew = (torch.as_tensor(x, device=self.device) for x in (obs, w, act, rew))
         B = obs.shape[0]
         alpha = self.alpha()
         with torch.no_grad():
@@ -110,7 +113,7 @@ class SAC:
         the critics feed-forward over the privileged state of every step at once."""
         cfg = self.cfg
         b = cfg.burn_in
-        obs, w, act, rew, priv = (torch.as_tensor(x) for x in (obs, w, act, rew, priv))
+        obs, w, act, rew, priv = (torch.as_tensor(x, device=self.device) for x in (obs, w, act, rew, priv))
         B = obs.shape[0]
         alpha = self.alpha()
         with torch.no_grad():

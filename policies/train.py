@@ -90,13 +90,15 @@ def _learning_curve(csv_path: Path, out: Path) -> None:
 
 def actor_weights(actor: torch.nn.Module) -> dict[str, np.ndarray]:
     """The actor's weights as plain arrays (what a round hands the collector)."""
-    return {k: v.detach().numpy().copy() for k, v in actor.state_dict().items()}
+    return {k: v.detach().cpu().numpy().copy() for k, v in actor.state_dict().items()}
 
 
 def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = False,
-          progress: bool = True, rounds: int | None = None) -> Path:
+          progress: bool = True, rounds: int | None = None, device: str = "cpu") -> Path:
     """Train for ``minutes`` of wall time (or ``rounds`` collection rounds, if given, whichever
-    ends first); returns the policy checkpoint path."""
+    ends first); returns the policy checkpoint path. ``device``: where the updates run ("cuda"
+    on a GPU machine); the environments and the acting actor always run on the CPU, and a run
+    may resume on another device than it started on."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     state_path = out / "train_state.pt"
@@ -106,7 +108,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, minutes: float, resume: bool = 
         saved = torch.load(state_path, map_location="cpu", weights_only=False)
         cfg = TrainConfig.from_dict(saved["config"])
     torch.manual_seed(cfg.seed)
-    sac = SAC(cfg)
+    sac = SAC(cfg, device)
     resumed = False
     if resume and state_path.is_file():
         sac.load_state_dict(saved["sac"])

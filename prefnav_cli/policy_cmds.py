@@ -27,6 +27,8 @@ def train(
                                                   help="Override a numeric or boolean field of policies.config.TrainConfig "
                                                        "(net.KEY for a layer size), e.g. --set target_entropy=0; repeatable. "
                                                        "A resumed run keeps its own config."),
+    device: str = typer.Option("cpu", "--device", help="Where the gradient updates run: cpu, or cuda on a GPU machine "
+                                                       "(the environments always step on the CPU)."),
 ):
     """Train the adaptable SAC+GRU policy (Algorithm 1), or a fixed-w one with --fixed."""
     from policies.config import TrainConfig
@@ -35,6 +37,14 @@ def train(
     from sim.errors import LayoutError, ParamsError
     from sim.layout import MAX_GROWTH, check_growth
 
+    if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
+        raise typer.BadParameter(f"{device!r} is not cpu, cuda or cuda:N", param_hint="--device")
+    if device != "cpu":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise typer.BadParameter(f"{device} was asked for, but torch sees no CUDA device here "
+                                     f"(torch {torch.__version__}); use --device cpu", param_hint="--device")
     if fixed is not None:
         if fixed not in P.BASELINES:
             raise typer.BadParameter(f"{fixed!r} is not a Table II baseline ({', '.join(P.BASELINES)})", param_hint="--fixed")
@@ -71,7 +81,7 @@ def train(
                                          param_hint="--layout-growth")
         cfg.layout_growth = layout_growth
     try:
-        path = run(cfg, out, minutes=minutes, resume=resume)
+        path = run(cfg, out, minutes=minutes, resume=resume, device=device)
     except ParamsError as exc:
         raise typer.BadParameter(str(exc), param_hint="--fixed") from None
     typer.echo(f"policy checkpoint: {path}")

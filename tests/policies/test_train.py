@@ -177,3 +177,21 @@ def test_cli_set_refuses_bad_items_and_resumed_runs_before_training(tmp_path):
         res = CliRunner().invoke(app, ["train", "--out", str(out), "--resume", *args], env={"COLUMNS": "250"})
         assert res.exit_code == 2 and args[0] in res.output and message in res.output, (args, res.output)
     assert sorted(p.name for p in out.iterdir()) == ["config.json", "train_state.pt"]
+
+
+def test_cli_refuses_a_device_it_cannot_use_before_training(tmp_path):
+    import torch
+    from typer.testing import CliRunner
+
+    from prefnav_cli.main import app
+
+    def said(res) -> str:  # the message without the error box's borders and line breaks
+        return " ".join(res.output.replace("│", " ").split())
+
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["train", "--out", str(out), "--minutes", "0.1", "--device", "tpu"])
+    assert res.exit_code == 2 and "is not cpu, cuda or cuda:N" in said(res)
+    if not torch.cuda.is_available():
+        res = CliRunner().invoke(app, ["train", "--out", str(out), "--minutes", "0.1", "--device", "cuda"])
+        assert res.exit_code == 2 and "torch sees no CUDA device here" in said(res)
+    assert not (out / "config.json").exists()  # refused before anything was written
