@@ -309,12 +309,30 @@
   }
 
   async function renderReliability(st) {
-    const rel = await api(`/api/studies/${st.id}/reliability`);
+    const [rel, ex] = await Promise.all([api(`/api/studies/${st.id}/reliability`), api(`/api/studies/${st.id}/exclusions`)]);
+    if (st.id !== S.selected) return;
     const share = (f) => f.of ? `${Math.round(100 * f.rate)}% (${f.same} of ${f.of})` : '<span class="muted">none yet</span>';
-    $("reliability").innerHTML = rel.participants.map((p) => `<tr><td>${esc(p.name)}</td><td class="num">${p.votes}</td>
+    const tb = $("reliability");
+    tb.replaceChildren(...rel.participants.map((p) => {
+      const tr = document.createElement("tr");
+      tr.dataset.participant = p.name;
+      tr.className = (p.attention.flagged ? "flagged-row " : "") + (p.excluded ? "excluded-row" : "");
+      tr.innerHTML = `<td>${esc(p.name)}</td><td class="num">${p.votes}</td>
       <td>${share(p.self_consistency)}</td><td>${share(p.model_agreement)}</td>
       <td class="num">${p.median_judge_s === null ? "—" : p.median_judge_s.toFixed(1) + " s"}</td>
-      <td class="attention">${p.attention.of ? `${p.attention.passed} of ${p.attention.of} passed` : '<span class="muted">none yet</span>'}${p.attention.flagged ? ' <strong class="flagged">flagged</strong>' : ""}${p.excluded ? ' <em class="excluded">excluded from training</em>' : ""}</td></tr>`).join("");
+      <td class="attention">${p.attention.of ? `${p.attention.passed} of ${p.attention.of} passed` : '<span class="muted">none yet</span>'}${p.attention.flagged ? ` <strong class="flagged" title="more than ${Math.round(100 * (rel.settings.attention_fail_share ?? 0.25))}% of the checks failed">flagged</strong>` : ""}</td>
+      <td class="training">${p.excluded ? '<em class="excluded">excluded from training</em>' : '<span class="included">included</span>'} </td>`;
+      const btn = document.createElement("button");
+      btn.className = "small"; btn.textContent = p.excluded ? "Include" : "Exclude";
+      btn.title = p.excluded ? "take this participant's votes into the next training again" : "leave this participant's votes out of the next training";
+      btn.addEventListener("click", () => changeExclusion(st, p.name, !p.excluded, btn));
+      tr.lastElementChild.appendChild(btn);
+      return tr;
+    }));
+    $("excl-log").innerHTML = ex.log.map((e) => `<tr><td class="small">${esc(new Date(e.at).toLocaleString())}</td><td>${esc(e.participant)}</td>
+      <td>${e.excluded ? "excluded" : "included again"}</td><td>${e.reason ? esc(e.reason) : '<span class="muted">—</span>'}</td></tr>`).join("");
+    $("excl-empty").textContent = ex.log.length ? (ex.excluded.length ? `Excluded now: ${ex.excluded.join(", ")}.` : "Nobody is excluded now.")
+      : "No exclusions yet: every participant's votes are trained on.";
     const ag = rel.agreement, set = rel.settings;
     $("rel-design").textContent = `"About equal" ${set.allow_equal ? "on" : "off"}; repeats ${Math.round(100 * (set.repeat_share || 0))}%` +
       `; pairs of others ${Math.round(100 * (set.shared_share || 0))}%` +
@@ -322,6 +340,21 @@
     $("rel-alpha").textContent = `Agreement between participants (${ag.statistic}): ` +
       (ag.alpha === null ? "undefined" : ag.alpha.toFixed(2)) +
       (ag.ci95 ? `, 95% CI [${ag.ci95[0].toFixed(2)}, ${ag.ci95[1].toFixed(2)}]` : "") + `, over ${ag.units} pairs judged by more than one.`;
+  }
+
+  async function changeExclusion(st, name, excluded, btn) {
+    $("excl-error").textContent = "";
+    btn.disabled = true;
+    const reason = $("excl-reason").value.trim();
+    const body = {participant: name, excluded};
+    if (reason) body.reason = reason;
+    try {
+      await api(`/api/studies/${st.id}/exclusions`, {method: "POST", body: JSON.stringify(body)});
+      $("excl-reason").value = "";
+    } catch (e) {
+      if (e.message !== "unauthorised") $("excl-error").textContent = `${name}: ${e.message}`;
+    }
+    await renderReliability(st).catch(showError);
   }
 
   async function renderSummary(st) {

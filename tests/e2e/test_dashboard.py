@@ -8,7 +8,7 @@ import shutil
 import pytest
 
 from prefnav_cli.bots_cmds import run_bots
-from tests.e2e.conftest import ADMIN, E2E_OPTIMIZER, ViewerServer, record_missing_files
+from tests.e2e.conftest import ADMIN, E2E_OPTIMIZER, ViewerServer, admin_headers, record_missing_files
 from tests.server.conftest import create_study, wait_for
 
 pytestmark = pytest.mark.e2e
@@ -249,3 +249,91 @@ def test_the_dashboard_draws_no_emoji():
     for f in (front / "dashboard.html", front / "static" / "dashboard.js"):
         found = pictographs.findall(f.read_text())
         assert not found, f"{f.name}: {found}"
+
+
+def _vote_round(url: str, token: str, pick) -> int:
+    """Answers every pair of the round over HTTP as a participant whose choice is ``pick(pair)``."""
+    import httpx
+
+    auth = {"Authorization": f"Bearer {token}"}
+    n = 0
+    while (nxt := httpx.get(url + "/api/me/next", headers=auth, timeout=30).json())["status"] == "pair":
+        r = httpx.post(url + "/api/me/votes", headers=auth, timeout=30, json={
+            "query_id": nxt["query_id"], "choice": pick(nxt), "request_id": f"v{nxt['query_id']}"})
+        assert r.status_code == 200, r.text
+        n += 1
+    return n
+
+
+def test_a_flagged_participant_is_excluded_and_included_from_the_dashboard(browser, tmp_path, artifacts):
+    """Issue 31: the reliability table marks the participant who failed attention checks; its
+    Exclude button (with the reason typed beside it) leaves them out of the next training, the
+    row and the exclusion log say so, and Include takes them back. A change that would leave
+    nobody included is refused with the server's reason."""
+    import re
+
+    import httpx
+    from playwright.sync_api import expect
+
+    from tests.server.test_attention import watcher
+
+    srv = ViewerServer(tmp_path).start()
+    try:
+        made = create_study(srv.url, ["ann", "bob"], iterations=1, pairs_per_participant=2,
+                            validation_per_participant=0, attention_rate=0.5, attention_fail_share=0.0,
+                            controller="scripted", watch_to_vote=False, auto_advance=True,
+                            optimizer=E2E_OPTIMIZER)
+        sid = made["id"]
+        ann, bob = (p["token"] for p in made["participants"])
+        wait_for(srv.url, sid, lambda s: s["state"] == "collecting")
+        assert _vote_round(srv.url, ann, watcher) == 4  # 2 pairs + 2 checks, answered as one who watches
+        # bob picks the side that stops moving: every check failed
+        assert _vote_round(srv.url, bob, lambda n: "B" if watcher(n) == "A" else "A") == 4
+        wait_for(srv.url, sid, lambda s: s["state"] != "collecting" and s["job"]["status"] == "done")
+
+        ctx = browser.new_context(viewport={"width": 1440, "height": 1000})
+        page = ctx.new_page()
+        page.goto(f"{srv.url}/dashboard?study={sid}")
+        page.fill("#token", ADMIN)
+        page.click("#login-form button")
+        rows = page.locator("#reliability tr")
+        expect(rows).to_have_count(2, timeout=20_000)
+        row_ann, row_bob = rows.filter(has_text="ann"), rows.filter(has_text="bob")
+        expect(row_bob.locator(".attention")).to_contain_text("0 of 2 passed")
+        expect(row_bob.locator("strong.flagged")).to_be_visible()
+        expect(row_bob).to_have_class(re.compile(r"\bflagged-row\b"))
+        expect(row_ann.locator(".attention")).to_have_text("2 of 2 passed")
+        expect(row_ann).not_to_have_class(re.compile(r"\bflagged-row\b"))
+        expect(page.locator("#excl-empty")).to_contain_text("No exclusions yet")
+        page.screenshot(path=str(artifacts / "dashboard-7-flagged.png"), full_page=True)
+
+        page.fill("#excl-reason", "failed both attention checks")
+        row_bob.get_by_role("button", name="Exclude").click()
+        expect(row_bob.locator(".training")).to_contain_text("excluded from training")
+        expect(row_bob.get_by_role("button", name="Include")).to_be_visible()
+        expect(row_bob).to_have_class(re.compile(r"\bexcluded-row\b"))
+        log = page.locator("#excl-log tr")
+        expect(log).to_have_count(1)
+        expect(log.first).to_contain_text("bob")
+        expect(log.first).to_contain_text("excluded")
+        expect(log.first).to_contain_text("failed both attention checks")
+        expect(page.locator("#excl-empty")).to_have_text("Excluded now: bob.")
+        expect(page.locator("#excl-reason")).to_have_value("")
+        got = httpx.get(f"{srv.url}/api/studies/{sid}/exclusions", headers=admin_headers(), timeout=30).json()
+        assert got["excluded"] == ["bob"] and got["log"][0]["reason"] == "failed both attention checks"
+        page.screenshot(path=str(artifacts / "dashboard-8-excluded.png"), full_page=True)
+
+        row_ann.get_by_role("button", name="Exclude").click()  # nobody would be left to train on
+        expect(page.locator("#excl-error")).to_contain_text("ann: excluding this participant would leave no votes")
+        expect(row_ann.locator(".training")).to_contain_text("included")
+        expect(log).to_have_count(1)
+
+        row_bob.get_by_role("button", name="Include").click()
+        expect(log).to_have_count(2)
+        expect(log.nth(1)).to_contain_text("included again")
+        expect(row_bob.get_by_role("button", name="Exclude")).to_be_visible()
+        expect(page.locator("#excl-empty")).to_have_text("Nobody is excluded now.")
+        ctx.close()
+        assert made["participants"][1]["token"] not in srv.log()
+    finally:
+        srv.stop()
