@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from server import services as svc
+from server.errors import InvalidInput
 from server.models import Participant, Query, Study, Trajectory as TrajRow
 from server.render import participant_view
 from server.schemas import ExclusionChange, MeOut, NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn, VoteOut
@@ -124,12 +125,18 @@ def create_study(body: StudyCreate, request: Request, session: SessionDep, _: Ad
     overrides = body.model_dump(exclude={"name", "participants"}, exclude_none=True)
     if body.optimizer is not None:
         overrides["optimizer"] = body.optimizer.model_dump(exclude_none=True)
+    if body.completion_redirect is not None and not body.recruitment:
+        raise InvalidInput("completion_redirect: only a study with recruitment sends participants back",
+                           field="completion_redirect")
+    overrides.pop("recruitment", None)
     study, tokens = svc.create_study(session, body.name, body.participants, **overrides)
+    join_token = svc.open_recruitment(session, study) if body.recruitment else None
     session.commit()  # committed before the answer (the session dependency commits only after it)
     request.app.state.notify()
     base = request.app.state.settings.base_url
     return {"id": study.id, "name": study.name, "state": study.state, "settings": study.settings,
-            "participants": [{"name": n, "token": t, "url": f"{base}/p/{t}"} for n, t in tokens]}
+            "participants": [{"name": n, "token": t, "url": f"{base}/p/{t}"} for n, t in tokens],
+            "join_url": None if join_token is None else f"{base}/join/{join_token}"}
 
 
 @router.get("/studies", response_model=list[StudyStatus], tags=["experimenter"])
@@ -312,7 +319,8 @@ def next_payload(session: Session, read: Session, participant: Participant,
     read.rollback()
     nxt = svc.next_for(read, participant)
     if nxt["status"] != "pair":
-        return {"status": nxt["status"], "title": nxt["title"], "message": nxt["message"]}
+        return {"status": nxt["status"], "title": nxt["title"], "message": nxt["message"],
+                **{k: nxt[k] for k in ("completion_code", "completion_redirect") if k in nxt}}
     q = nxt["query"]
     if q.shown_at is None:
         svc.mark_shown(session, q.id)

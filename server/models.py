@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from datetime import datetime, timezone
 
-from sqlalchemy import (JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, Integer, LargeBinary, String, Text,
+from sqlalchemy import (JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String, Text,
                         UniqueConstraint)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
@@ -38,6 +38,7 @@ class AppSecret(Base):
 
 class Study(Base):
     __tablename__ = "study"
+    __table_args__ = (Index("ix_study_join_token_hash", "join_token_hash", unique=True),)
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(200))
     state: Mapped[str] = mapped_column(String(32), default="draft")
@@ -45,6 +46,8 @@ class Study(Base):
     prepared: Mapped[int] = mapped_column(Integer, default=0)  #: the last iteration whose queries are rendered
     settings: Mapped[dict] = mapped_column(JSON)
     w_best: Mapped[list | None] = mapped_column(JSON, nullable=True)
+    #: SHA-256 of the public recruitment link's token (migration 0007; studies with ``recruitment``)
+    join_token_hash: Mapped[str | None] = mapped_column(String(64), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, onupdate=utcnow)
 
@@ -53,12 +56,15 @@ class Study(Base):
 
 class Participant(Base):
     __tablename__ = "participant"
-    __table_args__ = (UniqueConstraint("study_id", "name"),)
+    __table_args__ = (UniqueConstraint("study_id", "name"),
+                      Index("ix_participant_external_id", "study_id", "external_id_hash", unique=True))
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     study_id: Mapped[int] = mapped_column(ForeignKey("study.id", ondelete="CASCADE"), index=True)
     name: Mapped[str] = mapped_column(String(100))
     position: Mapped[int] = mapped_column(Integer)
     token_hash: Mapped[str] = mapped_column(String(64), unique=True, index=True)
+    #: SHA-256 of the study id and the external id that claimed this slot by the recruitment link (0007)
+    external_id_hash: Mapped[str | None] = mapped_column(String(64), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
     study: Mapped[Study] = relationship(back_populates="participants")

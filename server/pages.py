@@ -60,6 +60,15 @@ def participant_page(token: str, request: Request, session: SessionDep) -> HTMLR
                                       **viewer_config(request)})
 
 
+@router.get("/join/{join_token}")
+def join_page(join_token: str, session: SessionDep, pid: str | None = None) -> RedirectResponse:
+    """A study's public recruitment link: ``?pid=`` (the recruitment platform's participant id)
+    gets its participant slot, the same on a reload, and is sent on to that slot's page."""
+    token = svc.join(session, join_token, pid)
+    session.commit()
+    return RedirectResponse(f"/p/{token}", status_code=303, headers=HEADERS)
+
+
 @router.get("/dashboard")
 def dashboard_page(request: Request) -> HTMLResponse:
     return _page("dashboard.html", viewer_config(request))
@@ -88,10 +97,12 @@ def mount_static(app: FastAPI) -> None:
 # ---------------------------------------------------------------- logs
 
 _TOKEN_IN_PATH = re.compile(r"(/p/)[^/?#\s\"]+")
+#: A recruitment link's token and its query (the external participant id) go as a whole.
+_JOIN_IN_PATH = re.compile(r"(/join/)[^\s\"]+")
 
 
 def mask(text: str) -> str:
-    return _TOKEN_IN_PATH.sub(r"\1***", text)
+    return _JOIN_IN_PATH.sub(r"\1***", _TOKEN_IN_PATH.sub(r"\1***", text))
 
 
 class MaskTokens(logging.Filter):
@@ -100,7 +111,7 @@ class MaskTokens(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         if isinstance(record.args, tuple) and record.args:
             record.args = tuple(mask(a) if isinstance(a, str) else a for a in record.args)
-        elif isinstance(record.msg, str) and "/p/" in record.msg:
+        elif isinstance(record.msg, str) and ("/p/" in record.msg or "/join/" in record.msg):
             record.msg = mask(record.msg)
         return True
 

@@ -1,6 +1,7 @@
 """Pydantic schemas of the REST API (request bodies are validated: 422 names the field)."""
 from __future__ import annotations
 
+import re
 import unicodedata
 from datetime import datetime
 from typing import Annotated, Literal
@@ -59,7 +60,21 @@ class StudyCreate(BaseModel):
         "the other the same run with every robot frozen a third of the way in. Never fitted."))
     attention_fail_share: float | None = Field(None, ge=0.0, le=1.0, description=(
         "A participant is flagged when more than this share of their answered attention checks failed (default 0.25)."))
+    recruitment: bool | None = Field(None, description=(
+        "Open the study through one public link, /join/<token>?pid=<external id> (the answer's join_url, shown once): "
+        "each external id gets the next free participant slot, the same one on a reload; a completion code is shown at the end."))
+    completion_redirect: str | None = Field(None, min_length=1, max_length=500, description=(
+        "With recruitment: the http(s) address the participant is sent back to at the end (a recruitment platform's)."))
     optimizer: OptimizerSettings | None = None
+
+    @field_validator("completion_redirect")
+    @classmethod
+    def _redirect(cls, v: str | None) -> str | None:
+        if v is None:
+            return None
+        if not re.fullmatch(r"https?://[A-Za-z0-9._~:/?#\[\]@!$&'*+,;=%-]+", v) or re.search(r"[()\[\]]", v):
+            raise ValueError("must be an http:// or https:// address without spaces or brackets")
+        return v
 
     @field_validator("name")
     @classmethod
@@ -102,6 +117,7 @@ class StudyCreated(BaseModel):
     state: str
     participants: list[ParticipantLink]
     settings: dict
+    join_url: str | None = None  #: studies with ``recruitment``: the public link (its token shown only here)
 
 
 class Progress(BaseModel):
@@ -186,6 +202,8 @@ class NextOut(BaseModel):
     pairs_this_round: int | None = None
     watch_to_vote: bool | None = None
     allow_equal: bool | None = None  #: the study takes "equal" (the same for every pair of a study)
+    completion_code: str | None = None  #: recruitment studies, once done: the code for the recruitment platform
+    completion_redirect: str | None = None  #: recruitment studies, once done: where to send the participant back
     A: Side | None = None
     B: Side | None = None
 

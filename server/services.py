@@ -12,6 +12,7 @@ iteration 1 right after creation, iteration k+1 during training k). Any other mo
 """
 from __future__ import annotations
 
+import secrets
 from datetime import datetime
 
 import numpy as np
@@ -106,6 +107,65 @@ def create_study(session: Session, name: str, participants: list[str], **overrid
     session.add(Job(study_id=study.id, kind="prepare", iteration=1))
     session.flush()
     return study, tokens
+
+
+# ---------------------------------------------------------------- recruitment links
+
+#: An external participant id (``?pid=``, as recruitment platforms pass it): opaque, 1 to this many
+#: printable characters. It is never stored (its hash with the study id is), logged or echoed.
+EXTERNAL_ID_MAX = 128
+
+
+def open_recruitment(session: Session, study: Study) -> str:
+    """Give a study its public join token (returned once; its hash is stored) and completion code."""
+    token = new_token()
+    study.join_token_hash = hash_token(token)
+    study.settings = {**study.settings, "recruitment": True, "completion_code": secrets.token_hex(4).upper()}
+    session.flush()
+    return token
+
+
+def _external_hash(study_id: int, external_id: str) -> str:
+    return hash_token(f"{study_id}\x1f{external_id}")
+
+
+def valid_external_id(external_id: str | None) -> bool:
+    return (external_id is not None and 0 < len(external_id) <= EXTERNAL_ID_MAX
+            and all(c.isprintable() and not c.isspace() for c in external_id))
+
+
+def join(session: Session, join_token: str, external_id: str | None) -> str:
+    """The participant token of the slot of ``external_id`` in the study of ``join_token``: the
+    slot it claimed before (a reload), else the next free one (lowest position, never claimed,
+    no votes). Each call issues the slot a new participant token (only hashes are stored), so the
+    latest link works. 404: no such link; 422: a bad ``pid`` (not echoed); 409: no slot free."""
+    study = session.scalars(select(Study).where(Study.join_token_hash == hash_token(join_token))
+                            .with_for_update()).first()
+    if study is None or not study.settings.get("recruitment"):
+        raise NotFound("no study has that recruitment link")
+    if not valid_external_id(external_id):
+        raise InvalidInput(f"pid: the external participant id must have 1 to {EXTERNAL_ID_MAX} printable characters "
+                           "without spaces", field="pid")
+    h = _external_hash(study.id, external_id)
+    slot = next((p for p in study.participants if p.external_id_hash == h), None)
+    if slot is None:
+        voted = set(session.scalars(select(Query.participant_id).join(Vote).where(Query.study_id == study.id)))
+        slot = next((p for p in study.participants if p.external_id_hash is None and p.id not in voted), None)
+        if slot is None:
+            raise Conflict("every participant slot of this study is taken")
+        slot.external_id_hash = h
+    token = new_token()
+    slot.token_hash = hash_token(token)
+    session.flush()
+    return token
+
+
+def completion(study: Study) -> dict:
+    """What a recruited participant is shown once the study is done (nothing in other studies)."""
+    if not study.settings.get("recruitment"):
+        return {}
+    return {"completion_code": study.settings.get("completion_code"),
+            "completion_redirect": study.settings.get("completion_redirect")}
 
 
 def get_study(session: Session, study_id: int, lock: bool = False) -> Study:
@@ -219,7 +279,14 @@ def next_for(session: Session, participant: Participant) -> dict:
     shown is then stamped by :func:`mark_shown` in a write session."""
     study = get_study(session, participant.study_id)  # this session's view, not the caller's
     if study.state == "done":
-        return {"status": "done", "title": "Done, thank you!", "message": "Done, thank you! All judgements of this study are in."}
+        done = completion(study)
+        extra = ""
+        if done.get("completion_code"):
+            extra = f"\n\nYour completion code: **{done['completion_code']}**"
+            if done.get("completion_redirect"):
+                extra += f"\n\n[Return to the recruitment site]({done['completion_redirect']})"
+        return {"status": "done", "title": "Done, thank you!",
+                "message": "Done, thank you! All judgements of this study are in." + extra, **done}
     cond = _open_queries(study)
     if cond is None:
         if study.state == "draft":  # before iteration 1: no round has ever been open
