@@ -27,14 +27,15 @@ from sim.rollout import rollout
 from sim.scripted import ScriptedController
 from sim.trajectory import summary
 
-#: Every lever on, then one off at a time, and issue 3's design (all off, batch 32 as shipped then).
+#: Every lever on (the config's defaults, batch 64), then one off at a time, batch 32, and the four
+#: levers off (issue 3's design but for its batch of 32: the committed ``issue3`` probe ran at 64).
 PROBES: dict[str, dict] = {
     "all": {},
     "no_privileged": {"privileged_critic": False},
     "no_relabel": {"relabel_share": 0.0},
     "no_corners": {"corner_share": 0.0},
     "no_crowds": {"small_crowds": 0},
-    "batch64": {"batch_sequences": 64},
+    "batch32": {"batch_sequences": 32},
     "issue3": {"privileged_critic": False, "relabel_share": 0.0, "corner_share": 0.0, "small_crowds": 0},
 }
 #: The check: seeds no other evaluation uses (prefnav evaluate: 2020 and 7; select: 90_00x).
