@@ -125,12 +125,16 @@ def _run(world, controller, W, steps=STEPS, n_agents=N_AGENTS, seed=EVAL_SEED):
     return [summary(t) for t in rollout(world, controller, W, n_agents=n_agents, steps=steps, seed=seed)]
 
 
-def _rows(W, per_env: list[list[dict]], prefix: str) -> list[dict]:
-    """One row per w: the w and each measured column, averaged over the environments (the
-    smallest ``min_t_social``)."""
+def _labels(prefix: str, n: int) -> list[str]:
+    return [f"{prefix}_{k:02d}" for k in range(n)]
+
+
+def _rows(W, per_env: list[list[dict]], labels: list[str]) -> list[dict]:
+    """One row per w, named by ``labels``: the w and each measured column, averaged over the
+    environments (the smallest ``min_t_social``)."""
     rows = []
     for k, w in enumerate(W):
-        row = {"w_name": f"{prefix}_{k:02d}", **{n: float(v) for n, v in zip(P.NAMES, w)}}
+        row = {"w_name": labels[k], **{n: float(v) for n, v in zip(P.NAMES, w)}}
         for col in ADAPT_COLUMNS:
             vals = [env_rows[k][col] for env_rows in per_env]
             row[col] = float(np.min(vals) if col == "min_t_social" else np.mean(vals))
@@ -157,7 +161,8 @@ def study_setting(policy, steps: int = STEPS) -> dict:
     W = P.sample(np.random.default_rng(STUDY_W_SEED), N_STUDY_W)
     out = {}
     for name, ctl in (("policy", policy), ("scripted", ScriptedController())):
-        out[name] = _rows(W, [_run(world, ctl, W, steps, n_agents=STUDY_AGENTS, seed=STUDY_SEED)], "study")
+        out[name] = _rows(W, [_run(world, ctl, W, steps, n_agents=STUDY_AGENTS, seed=STUDY_SEED)],
+                          _labels("study", len(W)))
     return out
 
 
@@ -207,8 +212,8 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
                             "scripted": {n: s["score"] for n, s in zip(names, scr)}}
         # every evaluated w counts for the collision limit: the baselines and both random sets
         collisions[env_name] = {n: s["collisions_per_agent"] for n, s in zip(names, pol)}
-        collisions[env_name].update({f"random_{k:02d}": s["collisions_per_agent"] for k, s in enumerate(pol[len(names):])})
-        collisions[env_name].update({f"second_{k:02d}": s["collisions_per_agent"] for k, s in enumerate(second)})
+        collisions[env_name].update({n: s["collisions_per_agent"] for n, s in zip(_labels("random", len(W_rand)), pol[len(names):])})
+        collisions[env_name].update({n: s["collisions_per_agent"] for n, s in zip(_labels("second", len(W_rand2)), second)})
         if fixed:
             fixed_w[env_name] = {}
         for f, name in zip(fixed, fixed_names):
@@ -222,19 +227,12 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
                           "scripted": _run(world, scripted, W_alone, steps, n_agents=1)})
         if progress:
             progress(env_name)
-    rows = []
-    for k, w in enumerate(W_all):
-        row = {"w_name": names[k] if k < len(names) else f"random_{k - len(names):02d}"}
-        row.update({n: float(v) for n, v in zip(P.NAMES, w)})
-        for col in ADAPT_COLUMNS:
-            vals = [env_rows[k][col] for env_rows in per_env]
-            row[col] = float(np.min(vals) if col == "min_t_social" else np.mean(vals))
-        rows.append(row)
+    rows = _rows(W_all, per_env, names + _labels("random", len(W_rand)))
     rand = rows[len(names):]
     corr = adaptation_correlations(rand)
-    reference = {"scripted": adaptation_correlations(_rows(W_rand, scr_rand_env, "random")),
-                 "second": adaptation_correlations(_rows(W_rand2, second_env, "second")),
-                 "scripted_second": adaptation_correlations(_rows(W_rand2, scr_second_env, "second"))}
+    reference = {"scripted": adaptation_correlations(_rows(W_rand, scr_rand_env, _labels("random", len(W_rand)))),
+                 "second": adaptation_correlations(_rows(W_rand2, second_env, _labels("second", len(W_rand2)))),
+                 "scripted_second": adaptation_correlations(_rows(W_rand2, scr_second_env, _labels("second", len(W_rand2))))}
     sweep = []
     for ctl in ("policy", "scripted"):
         for k, (part, w) in enumerate(zip(sweep_parts, W_sweep)):
@@ -250,8 +248,7 @@ def evaluate(policy, progress=None, *, fixed=(), envs=EVALUATION_LAYOUTS, steps:
     alone = [{"controller": ctl, **lab, **{c: float(np.mean([e[ctl][k][c] for e in alone_env])) for c in ALONE_COLUMNS}}
              for ctl in ("policy", "scripted") for k, lab in enumerate(alone_labels)]
     study = study_setting(policy, steps)
-    for k, r in enumerate(study["policy"]):
-        collisions.setdefault(STUDY_LAYOUT + " (10 agents)", {})[f"study_{k:02d}"] = r["collisions_per_agent"]
+    collisions[STUDY_LAYOUT + " (10 agents)"] = {r["w_name"]: r["collisions_per_agent"] for r in study["policy"]}
     return Evaluation(table3, collisions, rows, corr, sweep, fixed_w, alone, steps, source_digest(), reference, study)
 
 
