@@ -130,6 +130,17 @@ def bearer(token: str) -> dict:
     return {"Authorization": f"Bearer {token}"}
 
 
+def vote_round(client, tok, pick) -> list[dict]:
+    """A participant takes every open pair of the round, answering ``pick(pair)``; returns the pairs seen."""
+    seen = []
+    while (nxt := client.get("/api/me/next", headers=bearer(tok)).json())["status"] == "pair":
+        seen.append(nxt)
+        r = client.post("/api/me/votes", headers=bearer(tok), json={
+            "query_id": nxt["query_id"], "choice": pick(nxt), "request_id": f"v{nxt['query_id']}"})
+        assert r.status_code == 200, r.text
+    return seen
+
+
 def create_study(url: str, names, **settings) -> dict:
     body = {"name": "test study", "participants": list(names), "steps": 20, "agents": 3,
             "optimizer": FAST_OPTIMIZER, **settings}

@@ -13,7 +13,7 @@ from prefnav_cli.main import app as cli_app
 from server import attention
 from server.render import Renderer
 from server.worker import Worker
-from tests.server.conftest import ADMIN, bearer
+from tests.server.conftest import ADMIN, bearer, vote_round
 from tests.server.inproc import app_client
 
 STUDY = {"name": "attention", "participants": ["ann", "bob"], "agents": 2, "steps": 30, "iterations": 2,
@@ -31,16 +31,6 @@ def moved_late(side: dict) -> float:
 
 def watcher(nxt):  # looks: the side that still moves late in the clip
     return "A" if moved_late(nxt["A"]) >= moved_late(nxt["B"]) else "B"
-
-
-def _round(client, tok, pick):
-    seen = []
-    while (nxt := client.get("/api/me/next", headers=bearer(tok)).json())["status"] == "pair":
-        seen.append(nxt)
-        r = client.post("/api/me/votes", headers=bearer(tok), json={
-            "query_id": nxt["query_id"], "choice": pick(nxt), "request_id": f"v{nxt['query_id']}"})
-        assert r.status_code == 200, r.text
-    return seen
 
 
 def test_frozen_copy_stops_and_is_marked_stopped():
@@ -76,8 +66,8 @@ def test_checks_look_like_pairs_are_never_fitted_and_flag_the_inattentive(tmp_pa
         worker = Worker(client.app.state.db, Renderer("scripted"))
         assert worker.run_one() and worker.run_one()  # both studies' first rounds
         client.post(f"/api/studies/{sid}/iterations", headers=admin).raise_for_status()
-        first = _round(client, ann, watcher)
-        _round(client, bob, lambda n: "A")
+        first = vote_round(client, ann, watcher)
+        vote_round(client, bob, lambda n: "A")
         assert len(first) == 4, "2 pairs + 2 checks (half of the pairs)"
         keys = set(first[0])
         assert all(set(n) == keys and set(n["A"]) == set(first[0]["A"]) for n in first), "same payload shape"
@@ -93,8 +83,8 @@ def test_checks_look_like_pairs_are_never_fitted_and_flag_the_inattentive(tmp_pa
         summ = client.get(f"/api/studies/{sid}/summary", headers=admin).json()
         assert summ["preferences_fitted"] == 4, "8 votes, of which 4 on checks: fitted 4"
         client.post(f"/api/studies/{sid}/iterations", headers=admin).raise_for_status()
-        second = _round(client, ann, watcher)
-        _round(client, bob, lambda n: "A")
+        second = vote_round(client, ann, watcher)
+        vote_round(client, bob, lambda n: "A")
         assert len(second) == 4
         assert worker.run_one()
         summ = client.get(f"/api/studies/{sid}/summary", headers=admin).json()

@@ -13,22 +13,12 @@ from typer.testing import CliRunner
 from prefnav_cli.main import app as cli_app
 from server.render import Renderer
 from server.worker import Worker
-from tests.server.conftest import ADMIN, bearer
+from tests.server.conftest import ADMIN, bearer, vote_round
 from tests.server.inproc import app_client
 
 STUDY = {"name": "repeats", "participants": ["ann", "bob"], "agents": 1, "steps": 10, "iterations": 2,
          "pairs_per_participant": 2, "validation_per_participant": 0, "controller": "scripted",
          "repeat_share": 0.5, "optimizer": {"n_update": 20, "n_sample": 50, "n_forward": 4}}
-
-
-def _round(client, tok, pick):
-    seen = []
-    while (nxt := client.get("/api/me/next", headers=bearer(tok)).json())["status"] == "pair":
-        seen.append(nxt)
-        r = client.post("/api/me/votes", headers=bearer(tok), json={
-            "query_id": nxt["query_id"], "choice": pick(nxt), "request_id": f"v{nxt['query_id']}"})
-        assert r.status_code == 200, r.text
-    return seen
 
 
 def test_repeats_come_back_swapped_are_reported_and_never_fitted(tmp_path, monkeypatch):
@@ -55,12 +45,12 @@ def test_repeats_come_back_swapped_are_reported_and_never_fitted(tmp_path, monke
             return "A"
 
         rng = random.Random(1)
-        first = _round(client, ann, steady)
-        _round(client, bob, lambda n: rng.choice("AB"))
+        first = vote_round(client, ann, steady)
+        vote_round(client, bob, lambda n: rng.choice("AB"))
         assert worker.run_one()  # trains round 1, renders round 2 with one repeat each
         client.post(f"/api/studies/{sid}/iterations", headers=admin).raise_for_status()
-        second = _round(client, ann, steady)
-        _round(client, bob, lambda n: rng.choice("AB"))
+        second = vote_round(client, ann, steady)
+        vote_round(client, bob, lambda n: rng.choice("AB"))
         assert len(first) == 2 and len(second) == 3
         assert all(set(n) == set(first[0]) for n in second), "a repeat's payload must look like any other"
         assert all(set(n["A"]) == set(first[0]["A"]) for n in second)
@@ -101,7 +91,7 @@ def test_no_repeats_by_default(tmp_path):
         assert worker.run_one()
         client.post(f"/api/studies/{sid}/iterations", headers=admin).raise_for_status()
         for p in created["participants"]:
-            _round(client, p["token"], lambda n: "A")
+            vote_round(client, p["token"], lambda n: "A")
         assert worker.run_one()
         rnd2 = client.get(f"/api/studies/{sid}/iterations/2", headers=admin).json()["queries"]
         assert len(rnd2) == 4 and all(q["role"] is None for q in rnd2)
@@ -126,7 +116,7 @@ def test_reliability_figures_over_http(tmp_path, monkeypatch):
         for _ in range(2):
             client.post(f"/api/studies/{sid}/iterations", headers=admin).raise_for_status()
             for t in toks:
-                _round(client, t, rule)
+                vote_round(client, t, rule)
             assert worker.run_one()
         rel = client.get(f"/api/studies/{sid}/reliability", headers=admin).json()
         ag = rel["agreement"]
