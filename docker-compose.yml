@@ -1,4 +1,4 @@
-# docker compose up                      -> the app on SQLite in the named volume prefnav-data
+# docker compose up                      -> the app and its worker on SQLite in the named volume prefnav-data
 # docker compose --profile postgres up   -> adds PostgreSQL; set PREFNAV_DATABASE_URL in .env
 #                                           (see .env.example) to point the app at it
 # Settings come from .env (compose reads it for the ${...} below); see .env.example.
@@ -17,11 +17,29 @@ services:
       PREFNAV_DATABASE_URL: ${PREFNAV_DATABASE_URL:-}
       PREFNAV_ADMIN_TOKEN: ${PREFNAV_ADMIN_TOKEN:-}
       PREFNAV_PUBLIC_URL: ${PREFNAV_PUBLIC_URL:-http://localhost:8000}
+      # The worker is the service below (docs/operations.md, The worker).
+      PREFNAV_RUN_WORKER: "false"
     ports:
       - "${PREFNAV_PORT:-8000}:8000"
       - "${PREFNAV_VISER_PORT:-8080}:${PREFNAV_VISER_PORT:-8080}"
     volumes:
       - prefnav-data:/data
+    restart: unless-stopped
+
+  # Renders the pairs and retrains the utility net: `prefnav worker`, on the app's database. It
+  # waits for the app to migrate that database; restarted if it stops.
+  worker:
+    image: prefnav:latest
+    command: [".venv/bin/prefnav", "worker"]
+    environment:
+      PREFNAV_DATA_DIR: /data
+      PREFNAV_DATABASE_URL: ${PREFNAV_DATABASE_URL:-}
+    volumes:
+      - prefnav-data:/data
+    depends_on:
+      - app
+    healthcheck:
+      disable: true
     restart: unless-stopped
 
   postgres:

@@ -1,13 +1,18 @@
-"""Server speed: vote latency under 50 concurrent participants, and iteration turnaround.
+"""Server speed: vote latency under 50 concurrent participants while the worker renders and
+trains, and iteration turnaround under that vote load, with the worker as a thread of the
+server and as its own process (``prefnav worker``), both in one run.
 
-Starts a real uvicorn server on a fresh SQLite file (loopback), then
-1. 50 participants, 4 pairs each (short trajectories so rendering is quick), voting from 50
-   threads: p50/p99 of POST /api/me/votes, once as a burst (all at the same instant, back to
-   back: the worst case) and once paced (random pauses of up to ``--think`` s between votes),
-   each the median over ``--latency-repeats`` fresh studies (one run's p99 is its 2nd-worst vote);
-2. a paper-sized study (5 participants x 2 pairs, N_update 10,000, N_sample 3,500,
-   N_forward 50, 10 agents, 500 steps, the shipped policy if present): time from the last
-   vote of iteration 1 to iteration 2's 10 pairs being ready (auto-advance), median of repeats.
+For each worker mode (``--worker``) a real uvicorn server starts on a fresh SQLite file (loopback):
+1. a paper-sized study keeps the worker busy throughout (5 participants x 2 pairs, N_update
+   10,000, N_sample 3,500, N_forward 50, 10 agents, 500 steps, the shipped policy if present):
+   its participants vote as soon as a round is open, so the worker renders a round, retrains,
+   renders the next, ...; each time from a round's last vote to the next round's pairs being
+   ready (auto-advance) is one turnaround;
+2. meanwhile 50 participants, 4 pairs each (short trajectories), vote from 50 threads in a study
+   of their own: p50/p99 of POST /api/me/votes, once as a burst (all at the same instant, back
+   to back: the worst case) and once paced (random pauses of up to ``--think`` s between votes),
+   each the median over ``--latency-repeats`` fresh studies (one run's p99 is its 2nd-worst vote).
+``--idle-worker`` measures the votes without the busy study (the reference of a quiet worker).
 
 Prints one JSON object per measurement and writes them to benchmarks/results/server_load.jsonl.
 """
@@ -41,24 +46,40 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(data_dir: Path, controller: str, http: str = "auto", loop: str = "auto",
-                 viser_port: int | None = None, worker_poll_s: float = 0.1,
-                 gc_freeze: bool | None = None) -> tuple[subprocess.Popen, str]:
-    port = _free_port()
-    env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
-           "PREFNAV_CONTROLLER": controller, "PREFNAV_WORKER_POLL_S": str(worker_poll_s),
-           "PREFNAV_VISER_PORT": str(viser_port or _free_port()),
-           **({} if gc_freeze is None else {"PREFNAV_GC_FREEZE": str(gc_freeze).lower()})}
-    proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--port", str(port),
-                             "--log-level", "warning", "--http", http, "--loop", loop], env=env, cwd=ROOT)
-    url = f"http://127.0.0.1:{port}"
-    for _ in range(300):
-        try:
-            if httpx.get(url + "/api/health", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            time.sleep(0.2)
-    raise RuntimeError("server did not start")
+class Server:
+    """A uvicorn server, and in ``worker="process"`` mode a ``prefnav worker`` beside it (as
+    ``prefnav serve`` runs them), on one database."""
+
+    def __init__(self, data_dir: Path, controller: str, http: str = "auto", loop: str = "auto",
+                 viser_port: int | None = None, worker_poll_s: float = 0.1, gc_freeze: bool | None = None,
+                 worker: str = "thread"):
+        port = _free_port()
+        env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
+               "PREFNAV_CONTROLLER": controller, "PREFNAV_WORKER_POLL_S": str(worker_poll_s),
+               "PREFNAV_VISER_PORT": str(viser_port or _free_port()),
+               **({} if gc_freeze is None else {"PREFNAV_GC_FREEZE": str(gc_freeze).lower()})}
+        self.procs = [subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--port", str(port),
+             "--log-level", "warning", "--http", http, "--loop", loop],
+            env={**env, "PREFNAV_RUN_WORKER": str(worker == "thread").lower()}, cwd=ROOT)]
+        self.url = f"http://127.0.0.1:{port}"
+        for _ in range(300):
+            try:
+                if httpx.get(self.url + "/api/health", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        else:
+            self.stop()
+            raise RuntimeError("server did not start")
+        if worker == "process":  # after the server has migrated the database, as `prefnav serve` starts it
+            self.procs.append(subprocess.Popen([sys.executable, "-m", "prefnav_cli", "worker"], env=env, cwd=ROOT))
+
+    def stop(self) -> None:
+        for proc in self.procs:
+            proc.terminate()
+        for proc in self.procs:
+            proc.wait(20)
 
 
 def wait(url, sid, pred, timeout=600):
@@ -128,77 +149,128 @@ def vote_latency(url: str, participants: int, pairs: int, think_s: float = 0.0) 
             "max_ms": round(float(a.max()), 2)}
 
 
-def turnaround(url: str, controller: str, repeats: int) -> dict:
-    times = []
-    for r in range(repeats):
-        body = {"name": f"turnaround {r}", "participants": [f"p{i}" for i in range(5)], "iterations": 2,
-                "auto_advance": True, "seed": r, "controller": controller}
-        created = httpx.post(url + "/api/studies", json=body, headers=H, timeout=60).json()
-        sid = created["id"]
-        wait(url, sid, lambda s: s["state"] == "collecting")
-        last = None
-        for p in created["participants"]:
-            with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {p['token']}"}, timeout=60) as c:
-                while (nxt := c.get("/api/me/next").json())["status"] == "pair":
-                    c.post("/api/me/votes", json={"query_id": nxt["query_id"], "choice": "A",
-                                                   "request_id": uuid.uuid4().hex}).raise_for_status()
-                    last = time.perf_counter()
-        wait(url, sid, lambda s: s["state"] == "collecting" and s["iteration"] == 2)
-        times.append(time.perf_counter() - last)
-    return {"benchmark": "iteration_turnaround", "controller": controller, "repeats": repeats,
-            "median_s": round(float(np.median(times)), 2), "all_s": [round(t, 2) for t in times],
-            "settings": "5 participants x 2 pairs, 10 agents, 500 steps, paper Algorithm 2 hyperparameters"}
+PAPER_STUDY = "5 participants x 2 pairs, 10 agents, 500 steps, paper Algorithm 2 hyperparameters"
+
+
+def _vote_round(url: str, participants: list[dict]) -> float:
+    """Every open pair of the study answered "A"; returns when the last vote was acknowledged."""
+    last = time.perf_counter()
+    for p in participants:
+        with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {p['token']}"}, timeout=60) as c:
+            while (nxt := c.get("/api/me/next").json())["status"] == "pair":
+                c.post("/api/me/votes", json={"query_id": nxt["query_id"], "choice": "A",
+                                               "request_id": uuid.uuid4().hex}).raise_for_status()
+                last = time.perf_counter()
+    return last
+
+
+class BusyStudy(threading.Thread):
+    """A paper-sized study whose rounds are answered as soon as they open, so that the worker
+    renders and retrains without pause; ``times`` are its turnarounds (last vote of a round to the
+    next round's pairs ready). Ten rounds, then a fresh study, until ``stop`` is set."""
+
+    def __init__(self, url: str, controller: str):
+        super().__init__(daemon=True)
+        self.url, self.controller = url, controller
+        self.stop, self.times, self.error = threading.Event(), [], None
+        self.first_round = threading.Event()
+
+    def run(self) -> None:
+        try:
+            self._run()
+        except Exception as exc:  # noqa: BLE001 - reported by the caller
+            self.error = exc
+            self.first_round.set()
+
+    def _run(self) -> None:
+        n = 0
+        while not self.stop.is_set():
+            body = {"name": f"busy {n}", "participants": [f"p{i}" for i in range(5)], "iterations": 10,
+                    "auto_advance": True, "seed": n, "controller": self.controller}
+            created = httpx.post(self.url + "/api/studies", json=body, headers=H, timeout=60).json()
+            sid, n = created["id"], n + 1
+            wait(self.url, sid, lambda s: s["state"] == "collecting")
+            self.first_round.set()
+            for it in range(2, 11):
+                last = _vote_round(self.url, created["participants"])
+                wait(self.url, sid, lambda s, it=it: s["state"] == "collecting" and s["iteration"] == it)
+                self.times.append(time.perf_counter() - last)
+                if self.stop.is_set():
+                    return
+
+
+def turnaround_result(times: list[float], controller: str, under: str) -> dict:
+    return {"benchmark": "iteration_turnaround", "controller": controller, "repeats": len(times), "under": under,
+            "median_s": round(float(np.median(times)), 2), "max_s": round(float(np.max(times)), 2),
+            "all_s": [round(t, 2) for t in times], "settings": PAPER_STUDY}
+
+
+def measure(url: str, controller: str, args, busy: bool) -> list[dict]:
+    """The vote-latency loads (with the busy study running unless ``busy`` is off), then the
+    busy study's turnarounds until ``args.repeats`` are in."""
+    out = []
+    study = BusyStudy(url, controller) if busy else None
+    if study is not None:
+        study.start()
+        study.first_round.wait()
+        if study.error:
+            raise study.error
+    for think in () if args.skip_latency else (0.0, args.think):
+        runs = [vote_latency(url, args.participants, args.pairs, think) for _ in range(args.latency_repeats)]
+        out.append({**runs[0], "worker_busy": busy, "repeats": len(runs),
+                    **{k: round(float(np.median([r[k] for r in runs])), 2) for k in ("p50_ms", "p99_ms", "max_ms")},
+                    "p99_ms_each": [r["p99_ms"] for r in runs]})
+        print(json.dumps(out[-1]), flush=True)
+    if study is not None:
+        under = "the vote loads above" if not args.skip_latency else "no other load"
+        while len(study.times) < args.repeats and study.is_alive():
+            time.sleep(0.2)
+        study.stop.set()
+        study.join(600)
+        if study.error:
+            raise study.error
+        if not args.skip_turnaround:
+            out.append(turnaround_result(study.times, controller, under))
+            print(json.dumps(out[-1]), flush=True)
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--participants", type=int, default=50)
     ap.add_argument("--pairs", type=int, default=4)
-    ap.add_argument("--repeats", type=int, default=3, help="iteration-turnaround studies (median)")
+    ap.add_argument("--repeats", type=int, default=3, help="turnarounds of the busy study to take the median of (at least)")
     ap.add_argument("--latency-repeats", type=int, default=3, help="vote-latency runs per load (median of each figure)")
     ap.add_argument("--think", type=float, default=2.0, help="longest pause between a participant's votes (paced load)")
+    ap.add_argument("--worker", choices=("thread", "process", "both"), default="both",
+                    help="the worker as a thread of the server, as its own process (prefnav worker), or both in turn")
+    ap.add_argument("--idle-worker", action="store_true", help="measure the votes without the busy study (no turnaround)")
     ap.add_argument("--skip-turnaround", action="store_true")
     ap.add_argument("--skip-latency", action="store_true", help="measure only the iteration turnaround")
     ap.add_argument("--http", default="auto", help="uvicorn's HTTP implementation (auto: httptools when installed)")
     ap.add_argument("--loop", default="auto", help="uvicorn's event loop (auto: uvloop when installed)")
     ap.add_argument("--controller", default=None, help="policy or scripted (default: policy if the checkpoint exists)")
-    ap.add_argument("--compare-gc-freeze", action="store_true",
-                    help="measure the vote latency first on a server with PREFNAV_GC_FREEZE=false (the reference), "
-                         "then as configured, in this run")
     args = ap.parse_args()
     for name in ("repeats", "latency_repeats", "participants", "pairs"):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be at least 1")
-    if args.skip_latency and args.skip_turnaround:
-        ap.error("--skip-latency with --skip-turnaround leaves nothing to measure")
+    if args.skip_latency and (args.skip_turnaround or args.idle_worker):
+        ap.error("--skip-latency with --skip-turnaround or --idle-worker leaves nothing to measure")
     from policies.policy import DEFAULT_CHECKPOINT
 
     controller = args.controller or ("policy" if DEFAULT_CHECKPOINT.is_file() else "scripted")
     out = []
-    from server.config import Settings
-
     # The load's own full garbage collections (this process imported torch above) would stall its
     # 50 threads and be counted as server latency; a browser has none of that.
     gc.collect()
     gc.freeze()
-    servers = ([False] if args.compare_gc_freeze and not args.skip_latency else []) + [None]
-    for gc_freeze in servers:
+    for mode in ("thread", "process") if args.worker == "both" else (args.worker,):
         with tempfile.TemporaryDirectory() as tmp:
-            proc, url = start_server(Path(tmp), controller, args.http, args.loop, gc_freeze=gc_freeze)
-            frozen = Settings(_env_file=ROOT / ".env").gc_freeze if gc_freeze is None else gc_freeze
+            server = Server(Path(tmp), controller, args.http, args.loop, worker=mode)
             try:
-                for think in () if args.skip_latency else (0.0, args.think):
-                    runs = [vote_latency(url, args.participants, args.pairs, think) for _ in range(args.latency_repeats)]
-                    out.append({**runs[0], "gc_freeze": frozen, "repeats": len(runs),
-                                **{k: round(float(np.median([r[k] for r in runs])), 2) for k in ("p50_ms", "p99_ms", "max_ms")},
-                                "p99_ms_each": [r["p99_ms"] for r in runs]})
-                    print(json.dumps(out[-1]), flush=True)
-                if not args.skip_turnaround and gc_freeze is None:
-                    out.append({**turnaround(url, controller, args.repeats), "gc_freeze": frozen})
-                    print(json.dumps(out[-1]), flush=True)
+                out += [{**o, "worker": mode} for o in measure(server.url, controller, args, busy=not args.idle_worker)]
             finally:
-                proc.terminate()
-                proc.wait(20)
+                server.stop()
     # What "auto" resolved to: uvicorn takes httptools and uvloop when they are installed.
     http = args.http if args.http != "auto" else ("httptools" if find_spec("httptools") else "h11")
     loop = args.loop if args.loop != "auto" else ("uvloop" if find_spec("uvloop") else "asyncio")

@@ -35,7 +35,7 @@ import httpx
 import numpy as np
 import websockets
 
-from server_load import ROOT, H, _free_port, save_results, start_server, wait
+from server_load import ROOT, H, Server, _free_port, save_results, wait
 
 sys.path.insert(0, str(ROOT))
 from server.config import Settings  # noqa: E402
@@ -138,8 +138,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         viser_port = _free_port()
         # The scripted controller renders faster than the policy; the viewer's cost does not depend on it.
-        proc, url = start_server(Path(tmp), "scripted", viser_port=viser_port,
-                                 worker_poll_s=Settings.model_fields["worker_poll_s"].default)
+        server = Server(Path(tmp), "scripted", viser_port=viser_port,
+                        worker_poll_s=Settings.model_fields["worker_poll_s"].default)
+        url, pid = server.url, server.procs[0].pid
         try:
             r = httpx.post(url + "/api/studies", headers=H, timeout=60,
                            json={"name": "viewer load", "participants": names, "pairs_per_participant": 1,
@@ -151,12 +152,11 @@ def main() -> None:
             tokens = [p["token"] for p in study["participants"]]
             at = 0
             for n in args.levels:
-                out.append(asyncio.run(level(viser_port, url, tokens[at:at + n], args.window, proc.pid)))
+                out.append(asyncio.run(level(viser_port, url, tokens[at:at + n], args.window, pid)))
                 at += n
                 print(json.dumps(out[-1]), flush=True)
         finally:
-            proc.terminate()
-            proc.wait(20)
+            server.stop()
     save_results("viewer_load", out)
 
 

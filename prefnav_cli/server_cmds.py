@@ -46,8 +46,10 @@ def serve(
         typer.echo(f"prefnav serve: cannot listen on {settings.host}:{settings.port} ({taken[0]}); "
                    f"choose another with {taken[1]}", err=True)
         raise typer.Exit(2)
+    # The worker renders and trains; as a thread it would hold the interpreter that votes wait on.
+    worker_process = settings.run_worker and settings.worker_mode == "process"
     try:
-        app_ = create_app(settings)
+        app_ = create_app(settings, start_worker=settings.run_worker and not worker_process)
     except (DatabaseUnreachable, SettingsError) as exc:
         typer.echo(f"prefnav serve: {exc}", err=True)
         raise typer.Exit(2 if isinstance(exc, SettingsError) else 1) from None
@@ -75,9 +77,45 @@ def serve(
     typer.echo(f"prefnav: API on {settings.base_url}/api (docs {settings.base_url}/docs); admin token: {source}; "
                f"database {_safe_url(settings.url)}")
     from server.limits import uvicorn_options
+    from server.worker_process import WorkerKeeper
 
-    # The request timeout, keep-alive, header limit and connection cap (docs/operations.md, Limits).
-    uvicorn.run(app_, host=settings.host, port=settings.port, log_level="info", **uvicorn_options(settings))
+    # Started after create_app has migrated the database, which the worker waits for.
+    keeper = WorkerKeeper().start() if worker_process else None
+    if keeper is not None:
+        typer.echo(f"prefnav: background worker in its own process (pid {keeper.proc.pid}; PREFNAV_WORKER_MODE=thread "
+                   "runs it inside the server)")
+    try:
+        # The request timeout, keep-alive, header limit and connection cap (docs/operations.md, Limits).
+        uvicorn.run(app_, host=settings.host, port=settings.port, log_level="info", **uvicorn_options(settings))
+    finally:
+        if keeper is not None:
+            keeper.stop()
+
+
+@app.command()
+def worker():
+    """Run the background worker alone: render each iteration's pairs, retrain the utility net,
+    render the validation, for the database of PREFNAV_DATABASE_URL (or PREFNAV_DATA_DIR's SQLite
+    file). `prefnav serve` starts one beside itself; run this one where the server runs with
+    PREFNAV_RUN_WORKER=false (a second machine, a compose service). It waits for the server to
+    migrate the database; one worker per database."""
+    import signal
+    import sys
+
+    from server.migrate import DatabaseUnreachable
+    from server.worker_process import run
+
+    settings = _settings()
+    # SIGTERM (docker stop, `prefnav serve` stopping) ends it like Ctrl-C: the job it was running
+    # is left marked running and the next start queues it again.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    try:
+        run(settings)
+    except DatabaseUnreachable as exc:
+        typer.echo(f"prefnav worker: {exc}", err=True)
+        raise typer.Exit(1) from None
+    except KeyboardInterrupt:
+        pass
 
 
 def _demo_bots_line(study_id: int, links: Path, settings, fresh_token: str | None) -> str:

@@ -87,7 +87,12 @@ class Settings(BaseSettings):
     gc_freeze: bool = Field(
         True, description="Exempt the objects made at start-up (torch, the policy, viser: ~300,000) from "
                           "the garbage collector's full passes, each of which otherwise stalls every request.")
-    run_worker: bool = Field(True, description="Run the background worker in this process (off for API-only replicas).")
+    run_worker: bool = Field(True, description="Run a background worker for this server at all (off for API-only replicas, "
+                                                "when another `prefnav worker` serves the database).")
+    worker_mode: Literal["process", "thread"] = Field(
+        "process", description="How `prefnav serve` runs its worker: `process`, a `prefnav worker` beside the server "
+                               "(rendering and training then never hold the server's interpreter while votes wait), "
+                               "or `thread`, inside the server process.")
     max_body_bytes: int = Field(
         262_144, ge=1024, description="The largest request body taken, in bytes; a larger one is answered 413 "
                                       "before it is read (the largest valid body, a study of 100 participants, is ~15 kB).")

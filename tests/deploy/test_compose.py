@@ -74,3 +74,17 @@ def test_container_installs_and_starts_like_the_readme():
     assert "scripts/setup.sh" in main
     serve = main.split("&&")[-1].strip()
     assert shlex.split(serve) == cmd, (serve, cmd)
+
+
+def test_compose_runs_the_worker_as_a_service_on_the_apps_database():
+    c = _compose()
+    app, worker = c["services"]["app"], c["services"]["worker"]
+    # The app must not start a worker of its own beside the service (two workers per database).
+    assert app["environment"]["PREFNAV_RUN_WORKER"] == "false"
+    assert worker["command"] == [".venv/bin/prefnav", "worker"] and worker["image"] == app["image"]
+    assert [v for v in worker["volumes"] if str(v).startswith("prefnav-data:")] == \
+        [v for v in app["volumes"] if str(v).startswith("prefnav-data:")]
+    for key in ("PREFNAV_DATA_DIR", "PREFNAV_DATABASE_URL"):
+        assert worker["environment"][key] == app["environment"][key]
+    assert "ports" not in worker  # it serves nothing
+    assert worker["healthcheck"] == {"disable": True}  # the image's check asks port 8000, the app's
