@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from server import services as svc
-from server.errors import InvalidInput
+from server.errors import InvalidInput, ServiceError
 from server.models import Participant, Query, Study, Trajectory as TrajRow
 from server.render import participant_view
 from server.schemas import ExclusionChange, MeOut, NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn, VoteOut
@@ -354,9 +354,12 @@ def me_next(request: Request, response: Response, session: SessionDep, read: Rea
 
 
 @router.post("/me/votes", response_model=VoteOut, tags=["participant"])
-def me_vote(body: VoteIn, request: Request, session: SessionDep, me: ParticipantDep):
-    vote, replayed = svc.cast_vote(session, me, body.query_id, body.choice, body.request_id)
-    session.commit()  # acknowledged only once committed
-    request.app.state.notify()
-    return {"vote_id": vote.id, "query_id": vote.query_id, "choice": vote.choice, "replayed": replayed,
-            "created_at": vote.created_at}
+def me_vote(body: VoteIn, request: Request, me: ParticipantDep):
+    # Written with the votes that arrive at the same time, in one transaction; answered only once
+    # it committed (server.vote_batch).
+    try:
+        return request.app.state.votes.cast(me, body.query_id, body.choice, body.request_id)
+    except ServiceError:
+        raise
+    except Exception:  # noqa: BLE001 - logged by the writer; nothing of this vote was stored
+        raise HTTPException(503, "the vote could not be stored just now; send it again with the same request_id")

@@ -29,6 +29,7 @@ from server.pages import install_log_masking, mount_static
 from server.pages import router as pages_router
 from server.render import Renderer
 from server.services import ensure_admin_token
+from server.vote_batch import VoteWriter
 from server.worker import Worker
 
 log = logging.getLogger("prefnav.server")
@@ -134,10 +135,11 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
             # holding the GIL; they live as long as the server, so they are frozen out of it:
             # the controller too (loaded now, not at the first render), and before the worker
             # starts, so that no job's short-lived objects are frozen with them.
-            try:
-                renderer.controller  # noqa: B018 - loads it
-            except Exception:  # noqa: BLE001 - as before: the first job fails with it, on the dashboard
-                log.exception("could not load the controller at start")
+            if start_worker:  # a server whose worker is its own process never renders
+                try:
+                    renderer.controller  # noqa: B018 - loads it
+                except Exception:  # noqa: BLE001 - as before: the first job fails with it, on the dashboard
+                    log.exception("could not load the controller at start")
             gc.collect()
             gc.freeze()
         if start_worker:
@@ -145,6 +147,7 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
         yield
         if app.state.viewer is not None:
             app.state.viewer.stop()
+        app.state.votes.close()  # what was queued is written before the database goes
         worker.shutdown()
         db.dispose()
 
@@ -154,6 +157,7 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
     app.state.settings, app.state.db, app.state.worker = settings, db, worker
     app.state.admin_token_generated = fresh
     app.state.notify = worker.notify
+    app.state.votes = VoteWriter(db, on_commit=lambda: app.state.notify())
     app.state.viewer = None  # the viser participant viewer, started in the lifespan
     # A pair is ~0.5 MB of JSON and about a fifth of that gzipped.
     app.add_middleware(GZipMiddleware, minimum_size=1024)

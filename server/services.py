@@ -349,11 +349,13 @@ def cast_vote(session: Session, participant: Participant, query_id: int, choice:
     if (q is not None and q.participant_id == participant.id and q.shown_at is not None
             and (q.kind, q.iteration) == _open_round(study)):
         vote = Vote(query_id=q.id, participant_id=participant.id, choice=choice, request_id=request_id)
-        session.add(vote)
         try:
-            session.flush()
+            # A savepoint, so that a refused insert undoes only itself: votes written together
+            # in one transaction (server.vote_batch) keep theirs.
+            with session.begin_nested():
+                session.add(vote)
         except IntegrityError:
-            session.rollback()
+            pass
         else:
             _close_round_if_answered(session, study)
             return vote, False

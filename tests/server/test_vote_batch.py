@@ -1,0 +1,150 @@
+"""Group commit of votes (issue 30, item 7): votes that arrive together share one transaction,
+each keeps its own answer (stored, replayed or refused with the reason), and none is
+acknowledged unless the transaction that holds it committed. A real SQLite file, the real
+migrations; the HTTP case runs a real uvicorn server in this process, so that the test can count
+the database's commits."""
+from __future__ import annotations
+
+import threading
+import time
+
+import httpx
+import pytest
+import uvicorn
+from sqlalchemy import event, func, select
+
+from server import services as svc
+from server.errors import Conflict, NotFound
+from server.models import Participant, Query, Vote
+from server.render import Renderer
+from server.vote_batch import VoteWriter, _Ballot
+from server.worker import Worker
+from tests.server.conftest import ADMIN, TINY_STUDY, bearer, free_port
+
+
+def rendered_study(db, names, pairs=2):
+    """Round 1 open, every pair shown; ``{name: (participant, [query ids])}``."""
+    with db.session() as s:
+        study, tokens = svc.create_study(s, "batch", names, **{**TINY_STUDY, "pairs_per_participant": pairs})
+        sid = study.id
+    assert Worker(db, Renderer("scripted")).run_one()
+    with db.session() as s:
+        svc.start_iteration(s, sid)
+    out = {}
+    with db.session() as s:
+        for name, tok in tokens:
+            me = svc.participant_by_token(s, tok)
+            ids = s.scalars(select(Query.id).where(Query.participant_id == me.id).order_by(Query.index)).all()
+            for qid in ids:
+                svc.mark_shown(s, qid)
+            out[name] = (me, ids, tok)
+    return sid, out
+
+
+def stored(db) -> list[tuple]:
+    with db.read_session() as r:
+        return sorted(r.execute(select(Vote.query_id, Vote.choice, Vote.request_id)).all())
+
+
+def test_one_transaction_answers_each_vote_as_one_at_a_time_would(migrated_db):
+    db = migrated_db
+    _, ps = rendered_study(db, ["ann", "bob"])
+    ann, (qa1, qa2), _ = ps["ann"]
+    bob, (qb1, _), _ = ps["bob"]
+    writer = VoteWriter(db)
+    try:
+        batch = [_Ballot(ann, qa1, "A", "r1"),
+                 _Ballot(ann, qa1, "A", "r1"),  # the same request again: replayed
+                 _Ballot(ann, qa1, "B", "r2"),  # contradicts the first: 409
+                 _Ballot(ann, qb1, "A", "r3"),  # bob's pair: 404
+                 _Ballot(ann, qa2, "B", "r1"),  # request_id already used for another vote: 409
+                 _Ballot(bob, qb1, "B", "rb")]
+        writer._write(batch)
+    finally:
+        writer.close()
+    assert [b.done.is_set() for b in batch] == [True] * 6
+    assert batch[0].result["replayed"] is False and batch[1].result["replayed"] is True
+    assert batch[1].result["vote_id"] == batch[0].result["vote_id"]
+    assert isinstance(batch[2].error, Conflict) and "already has the vote A" in str(batch[2].error)
+    assert isinstance(batch[3].error, NotFound)
+    assert isinstance(batch[4].error, Conflict) and "request_id was already used" in str(batch[4].error)
+    assert batch[5].result["choice"] == "B"
+    assert stored(db) == sorted([(qa1, "A", "r1"), (qb1, "B", "rb")])
+    assert writer.batches == 1
+
+
+def test_a_batch_whose_commit_fails_acknowledges_none_of_its_votes(migrated_db):
+    db = migrated_db
+    _, ps = rendered_study(db, ["ann"])
+    ann, (q1, q2), _ = ps["ann"]
+
+    def refuse(_conn):
+        raise OSError("disk full (test)")
+
+    event.listen(db.engine, "commit", refuse)
+    writer = VoteWriter(db)
+    try:
+        batch = [_Ballot(ann, q1, "A", "r1"), _Ballot(ann, q2, "B", "r2")]
+        writer._write(batch)
+        assert all(isinstance(b.error, OSError) and b.result is None for b in batch)
+        with pytest.raises(OSError):
+            writer.cast(ann, q1, "A", "r1")
+        assert stored(db) == []
+        event.remove(db.engine, "commit", refuse)
+        assert writer.cast(ann, q1, "A", "r1")["replayed"] is False  # the client's retry, same request_id
+    finally:
+        writer.close()
+    assert stored(db) == [(q1, "A", "r1")]
+
+
+def test_fifty_votes_at_once_over_http_take_fewer_commits_than_votes(tmp_path):
+    from server.app import create_app
+    from server.config import Settings
+
+    app = create_app(Settings(data_dir=tmp_path, admin_token=ADMIN, viser_enabled=False, gc_freeze=False,
+                              controller="scripted", worker_poll_s=0.1), start_worker=True)
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.time() + 60
+        while not server.started and time.time() < deadline:
+            time.sleep(0.05)
+        names = [f"p{i}" for i in range(50)]
+        created = httpx.post(url + "/api/studies", headers={"Authorization": f"Bearer {ADMIN}"}, timeout=60, json={
+            "name": "burst", "participants": names, **{**TINY_STUDY, "pairs_per_participant": 1},
+            "auto_advance": True}).json()
+        sid = created["id"]
+        while httpx.get(f"{url}/api/studies/{sid}", headers={"Authorization": f"Bearer {ADMIN}"}).json()["state"] != "collecting":
+            assert time.time() < deadline + 60, "round 1 not rendered"
+            time.sleep(0.1)
+        pairs = {p["token"]: httpx.get(url + "/api/me/next", headers=bearer(p["token"])).json()["query_id"]
+                 for p in created["participants"]}
+        commits = []
+        event.listen(app.state.db.engine, "commit", lambda _c: commits.append(1))
+        barrier, answers = threading.Barrier(50), []
+
+        def vote(tok, qid):
+            barrier.wait()
+            r = httpx.post(url + "/api/me/votes", headers=bearer(tok), timeout=60,
+                           json={"query_id": qid, "choice": "A", "request_id": f"r{qid}"})
+            answers.append(r.status_code)
+
+        threads = [threading.Thread(target=vote, args=item) for item in pairs.items()]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        votes_committed = len(commits)
+    finally:
+        server.should_exit = True
+        thread.join(30)
+    assert answers == [200] * 50
+    with app.state.db.read_session() as r:
+        assert r.scalar(select(func.count()).select_from(Vote)) == 50
+        assert r.scalar(select(func.count()).select_from(Participant)) == 50
+    # One per vote without group commit; with it, each transaction takes all the votes waiting.
+    # (The worker's own commits, e.g. claiming the training job the last vote queued, are counted too.)
+    assert votes_committed < 25, votes_committed
