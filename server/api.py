@@ -20,7 +20,8 @@ from server import services as svc
 from server.errors import InvalidInput, ServiceError
 from server.models import Participant, Query, Study, Trajectory as TrajRow
 from server.render import participant_view
-from server.schemas import ExclusionChange, MeOut, NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn, VoteOut
+from server.schemas import (ErrorOut, ExclusionChange, MeOut, NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn,
+                            VoteOut)
 from server.security import token_matches
 from sim.trajectory import Trajectory
 
@@ -109,7 +110,37 @@ class TokenFirstRoute(APIRoute):
         return token_first
 
 
-router = APIRouter(prefix="/api", route_class=TokenFirstRoute)
+#: What each refusal means where no route says more; every one has the body :class:`ErrorOut`.
+REFUSALS = {
+    401: "No bearer token.",
+    403: "A token that is not the one this route takes (the admin's, or a participant's).",
+    404: "No such study (or whatever the path names).",
+    409: "A move the study's state does not allow; `state` and `iteration` say where it stands.",
+    413: "A body over PREFNAV_MAX_BODY_BYTES, refused before it is read.",
+    422: "An invalid body, query or path parameter: `errors` names each field (`detail` too).",
+    431: "A request head over PREFNAV_MAX_HEADER_BYTES.",
+    503: "More open connections than PREFNAV_MAX_CONNECTIONS; retry after `Retry-After` seconds.",
+}
+
+
+def refusals(*codes: int, **texts: str) -> dict:
+    """OpenAPI ``responses`` for these statuses, all with the one error body; ``texts`` (``s404=...``)
+    say what a status means on this route."""
+    out = {}
+    for code in codes:
+        out[code] = {"model": ErrorOut, "description": texts.get(f"s{code}", REFUSALS[code])}
+        if code == 401:
+            out[code]["headers"] = {"WWW-Authenticate": {"description": "`Bearer`", "schema": {"type": "string"}}}
+    return out
+
+
+#: Refusals every route can give: they come before any route is chosen (server/limits.py).
+ANY_ROUTE = refusals(413, 431, 503)
+ADMIN_ONLY = (401, 403)
+ADMIN_STUDY = (401, 403, 404, 422)
+ADMIN_STUDY_MOVE = (401, 403, 404, 409, 422)
+
+router = APIRouter(prefix="/api", route_class=TokenFirstRoute, responses=ANY_ROUTE)
 
 
 @router.get("/health", tags=["meta"])
@@ -120,7 +151,8 @@ def health(session: ReadSessionDep) -> dict:
 
 # ---------------------------------------------------------------- experimenter
 
-@router.post("/studies", status_code=201, response_model=StudyCreated, tags=["experimenter"])
+@router.post("/studies", status_code=201, response_model=StudyCreated, tags=["experimenter"],
+             responses=refusals(*ADMIN_ONLY, 422))
 def create_study(body: StudyCreate, request: Request, session: SessionDep, _: AdminDep):
     overrides = body.model_dump(exclude={"name", "participants"}, exclude_none=True)
     if body.optimizer is not None:
@@ -139,24 +171,26 @@ def create_study(body: StudyCreate, request: Request, session: SessionDep, _: Ad
             "join_url": None if join_token is None else f"{base}/join/{join_token}"}
 
 
-@router.get("/studies", response_model=list[StudyStatus], tags=["experimenter"])
+@router.get("/studies", response_model=list[StudyStatus], tags=["experimenter"], responses=refusals(*ADMIN_ONLY))
 def list_studies(session: ReadSessionDep, _: AdminDep):
     return [svc.status(session, s) for s in session.scalars(select(Study).order_by(Study.id)).all()]
 
 
-@router.get("/studies/{study_id}", response_model=StudyStatus, tags=["experimenter"])
+@router.get("/studies/{study_id}", response_model=StudyStatus, tags=["experimenter"], responses=refusals(*ADMIN_STUDY))
 def get_study(study_id: StudyId, session: ReadSessionDep, _: AdminDep):
     return svc.status(session, svc.get_study(session, study_id))
 
 
-@router.post("/studies/{study_id}/iterations", response_model=StudyStatus, tags=["experimenter"])
+@router.post("/studies/{study_id}/iterations", response_model=StudyStatus, tags=["experimenter"],
+             responses=refusals(*ADMIN_STUDY_MOVE, s409="An iteration is open, being rendered or trained, or all are done."))
 def start_iteration(study_id: StudyId, session: SessionDep, _: AdminDep):
     study = svc.start_iteration(session, study_id)
     session.commit()  # a second click after this answer must see the move (409), not repeat it
     return svc.status(session, study)
 
 
-@router.get("/studies/{study_id}/iterations/{k}", tags=["experimenter"])
+@router.get("/studies/{study_id}/iterations/{k}", tags=["experimenter"], responses=refusals(
+    *ADMIN_STUDY, s404="No such study, or iteration k is beyond the study's, or it has no queries yet."))
 def get_iteration(study_id: StudyId, k: IterNo, session: ReadSessionDep, _: AdminDep) -> dict:
     study = svc.get_study(session, study_id)
     total = study.settings["iterations"]
@@ -179,7 +213,8 @@ def get_iteration(study_id: StudyId, k: IterNo, session: ReadSessionDep, _: Admi
     return {"study_id": study.id, "iteration": k, "kind": kind, "queries": out}
 
 
-@router.post("/studies/{study_id}/validation", response_model=StudyStatus, tags=["experimenter"])
+@router.post("/studies/{study_id}/validation", response_model=StudyStatus, tags=["experimenter"],
+             responses=refusals(*ADMIN_STUDY_MOVE, s409="Not every iteration is trained, or the validation ran or is off."))
 def start_validation(study_id: StudyId, request: Request, session: SessionDep, _: AdminDep):
     st = svc.start_validation(session, study_id)
     session.commit()
@@ -187,7 +222,8 @@ def start_validation(study_id: StudyId, request: Request, session: SessionDep, _
     return svc.status(session, st)
 
 
-@router.post("/studies/{study_id}/retry", response_model=StudyStatus, tags=["experimenter"])
+@router.post("/studies/{study_id}/retry", response_model=StudyStatus, tags=["experimenter"],
+             responses=refusals(*ADMIN_STUDY_MOVE, s409="The study's latest job has not failed: nothing to retry."))
 def retry_job(study_id: StudyId, request: Request, session: SessionDep, _: AdminDep):
     """Run the study's failed background job again (after its cause is fixed); 409 if none failed."""
     st = svc.retry_job(session, study_id)
@@ -196,18 +232,20 @@ def retry_job(study_id: StudyId, request: Request, session: SessionDep, _: Admin
     return svc.status(session, st)
 
 
-@router.get("/studies/{study_id}/summary", tags=["experimenter"])
+@router.get("/studies/{study_id}/summary", tags=["experimenter"], responses=refusals(*ADMIN_STUDY))
 def summary(study_id: StudyId, session: ReadSessionDep, _: AdminDep) -> dict:
     return svc.summary(session, svc.get_study(session, study_id))
 
 
-@router.get("/studies/{study_id}/reliability", tags=["experimenter"])
+@router.get("/studies/{study_id}/reliability", tags=["experimenter"], responses=refusals(*ADMIN_STUDY))
 def reliability(study_id: StudyId, session: ReadSessionDep, _: AdminDep) -> dict:
     """Per participant: self-consistency on repeated pairs (and the study's reliability settings)."""
     return svc.reliability(session, svc.get_study(session, study_id))
 
 
-@router.post("/studies/{study_id}/exclusions", tags=["experimenter"])
+@router.post("/studies/{study_id}/exclusions", tags=["experimenter"], responses=refusals(
+    *ADMIN_STUDY_MOVE, s404="No such study, or it has no participant of that name.",
+    s409="The participant is already so (`excluded`), or nobody would be left included."))
 def change_exclusion(study_id: StudyId, body: ExclusionChange, session: SessionDep, _: AdminDep) -> dict:
     """Exclude a participant's votes from the next training, or include them again; the change is
     logged (``GET .../exclusions``, the export). The next training job rebuilds D_preference from
@@ -218,7 +256,7 @@ def change_exclusion(study_id: StudyId, body: ExclusionChange, session: SessionD
     return entry
 
 
-@router.get("/studies/{study_id}/exclusions", tags=["experimenter"])
+@router.get("/studies/{study_id}/exclusions", tags=["experimenter"], responses=refusals(*ADMIN_STUDY))
 def exclusions(study_id: StudyId, session: ReadSessionDep, _: AdminDep) -> dict:
     """The log of exclusions and inclusions, oldest first, and who is excluded now."""
     study = svc.get_study(session, study_id)
@@ -240,7 +278,15 @@ def csv_cell(value):
     return value
 
 
-@router.get("/studies/{study_id}/export", tags=["experimenter"])
+#: The export's two formats, as the OpenAPI describes its 200 answer.
+EXPORT_FORMATS = {200: {"description": "Every vote: JSON (with the settings, w_best, the validation, reliability and "
+                                       "exclusions) or CSV (one row per query), as an attachment.",
+                        "content": {"application/json": {"schema": {"type": "object"}},
+                                    "text/csv": {"schema": {"type": "string"}}}}}
+
+
+@router.get("/studies/{study_id}/export", tags=["experimenter"], response_class=Response,
+            responses={**EXPORT_FORMATS, **refusals(*ADMIN_STUDY)})
 def export(study_id: StudyId, session: ReadSessionDep, _: AdminDep, format: Literal["json", "csv"] = Q("json")):
     study = svc.get_study(session, study_id)
     votes = svc.export_votes(session, study)
@@ -266,7 +312,8 @@ def export(study_id: StudyId, session: ReadSessionDep, _: AdminDep, format: Lite
                     headers={"Content-Disposition": f'attachment; filename="study-{study.id}.csv"'})
 
 
-@router.get("/trajectories/{traj_id}", tags=["experimenter"])
+@router.get("/trajectories/{traj_id}", tags=["experimenter"], responses=refusals(
+    *ADMIN_STUDY, s404="No trajectory with that id."))
 def get_trajectory(traj_id: TrajId, session: ReadSessionDep, _: AdminDep) -> dict:
     row = session.get(TrajRow, traj_id)
     if row is None:
@@ -334,14 +381,18 @@ def next_payload(session: Session, read: Session, participant: Participant,
             "watch_to_vote": nxt["watch_to_vote"], "allow_equal": nxt["allow_equal"], "A": _side(read, a), "B": _side(read, b), "etag": etag}
 
 
-@router.get("/me", response_model=MeOut, tags=["participant"])
+PARTICIPANT_ONLY = (401, 403)
+
+
+@router.get("/me", response_model=MeOut, tags=["participant"], responses=refusals(*PARTICIPANT_ONLY))
 def me_info(me: ParticipantDep):
     """Whose token this is, without touching any pair (a client's token check)."""
     return {"name": me.name, "study_id": me.study_id, "study_name": me.study.name}
 
 
 @router.get("/me/next", response_model=NextOut, tags=["participant"], responses={
-    304: {"description": "The pair named by If-None-Match is still the next one: the client has it."}})
+    304: {"description": "The pair named by If-None-Match is still the next one: the client has it."},
+    **refusals(*PARTICIPANT_ONLY)})
 def me_next(request: Request, response: Response, session: SessionDep, read: ReadSessionDep, me: ParticipantDep):
     """The next pair (with an ``ETag``: send it back as ``If-None-Match`` to get 304 while the
     pair is unchanged), or a waiting / done status."""
@@ -353,7 +404,10 @@ def me_next(request: Request, response: Response, session: SessionDep, read: Rea
     return out
 
 
-@router.post("/me/votes", response_model=VoteOut, tags=["participant"])
+@router.post("/me/votes", response_model=VoteOut, tags=["participant"], responses=refusals(
+    *PARTICIPANT_ONLY, 404, 409, 422, s404="The query is not one of this participant's.",
+    s409='The pair was not shown yet, its round is not open, a different vote (same pair or request_id) is stored, '
+         'or "equal" in a study without allow_equal.'))
 def me_vote(body: VoteIn, request: Request, me: ParticipantDep):
     # Written with the votes that arrive at the same time, in one transaction; answered only once
     # it committed (server.vote_batch).

@@ -2,27 +2,23 @@
 from __future__ import annotations
 
 import gc
-import json
 import logging
-import math
 from contextlib import asynccontextmanager
 from pathlib import Path
 
 import fastapi_offline
 from fastapi import FastAPI, Request
-from fastapi.encoders import jsonable_encoder
-from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.middleware.gzip import GZipMiddleware
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.engine import make_url
 
 from server.api import router
 from server.config import Settings, StudyDefaults, get_settings, load
 from server.db import Database
-from server.errors import ServiceError
+from server.error_handlers import install_error_handlers
 from server.limits import BodyLimit
 from server.migrate import upgrade, wait_for_database
 from server.pages import install_log_masking, mount_static
@@ -34,48 +30,6 @@ from server.worker import Worker
 
 log = logging.getLogger("prefnav.server")
 FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
-
-
-#: The longest input a 422 answer repeats back (a 5,000-character name was echoed whole).
-MAX_ECHOED_INPUT = 200
-
-
-def json_safe(value):
-    """``value`` with what JSON cannot carry made printable: a body may hold NaN, Infinity (or
-    1e400, read as infinity) and lone surrogates ("\\ud800"), which Python's JSON reader accepts
-    but the answer that echoes them cannot encode (a 500 instead of the 422)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return "NaN" if value != value else ("Infinity" if value > 0 else "-Infinity")
-    if isinstance(value, str):
-        # Only a string with a surrogate changes: UTF-8 refuses it, and the escape shows which.
-        try:
-            value.encode("utf-8")
-        except UnicodeEncodeError:
-            return value.encode("utf-8", "backslashreplace").decode("utf-8")
-        return value
-    if isinstance(value, dict):
-        return {json_safe(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    return value
-
-
-def readable_errors(errors) -> list:
-    """FastAPI's 422 ``detail`` list, for people: pydantic's "Value error, " prefix on our own
-    validators' messages is dropped and a long input is cut (``loc``, ``type`` stay as they are):
-    a string to its first characters, anything else (a whole body, a list) to a note of its size."""
-    out = []
-    for e in json_safe(jsonable_encoder(errors)):
-        e = dict(e)
-        e["msg"] = e.get("msg", "").removeprefix("Value error, ")
-        value = e.get("input")
-        if isinstance(value, str):
-            if len(value) > MAX_ECHOED_INPUT:
-                e["input"] = value[:MAX_ECHOED_INPUT] + f"... ({len(value)} characters)"
-        elif value is not None and len(size := json.dumps(value)) > MAX_ECHOED_INPUT:
-            e["input"] = f"({type(value).__name__} of {len(size)} characters as JSON, not repeated)"
-        out.append(e)
-    return out
 
 
 #: Swagger UI's files as the ``fastapi-offline`` package ships them (Swagger UI 5, which renders
@@ -166,13 +120,7 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["Authorization", "Content-Type"])
 
-    @app.exception_handler(ServiceError)
-    async def _service_error(request: Request, exc: ServiceError):
-        return JSONResponse({"detail": exc.message, **exc.extra}, status_code=exc.status_code)
-
-    @app.exception_handler(RequestValidationError)
-    async def _invalid_request(request: Request, exc: RequestValidationError):
-        return JSONResponse({"detail": readable_errors(exc.errors())}, status_code=422)
+    install_error_handlers(app)
 
     app.include_router(router)
     app.include_router(pages_router)

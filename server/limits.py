@@ -1,6 +1,8 @@
 """Bounds on what one request may cost before anything checks it: the size of its body."""
 from __future__ import annotations
 
+import json
+
 from starlette.exceptions import HTTPException
 from starlette.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -55,12 +57,19 @@ class BodyLimit:
 
 # ---------------------------------------------------------------- connections
 
+def raw_answer(status: str, detail: str, *headers: str) -> bytes:
+    """A whole HTTP answer, written by the protocol itself before any app sees the request, with
+    the error body of every other refusal (``{"detail": ...}``, :class:`server.schemas.ErrorOut`)."""
+    body = json.dumps({"detail": detail}).encode()
+    head = [f"HTTP/1.1 {status}", "Connection: close", "Content-Type: application/json",
+            f"Content-Length: {len(body)}", *headers]
+    return "\r\n".join(head).encode() + b"\r\n\r\n" + body
+
+
 #: Written to a connection over the cap, which is then closed: it costs one file descriptor
 #: for no longer than this takes.
-_BUSY = (b"HTTP/1.1 503 Service Unavailable\r\nConnection: close\r\nContent-Type: text/plain\r\n"
-         b"Content-Length: 33\r\nRetry-After: 5\r\n\r\ntoo many connections; retry later")
-_HEAD_TOO_LARGE = (b"HTTP/1.1 431 Request Header Fields Too Large\r\nConnection: close\r\n"
-                   b"Content-Type: text/plain\r\nContent-Length: 23\r\n\r\nrequest head is too big")
+_BUSY = raw_answer("503 Service Unavailable", "too many connections (PREFNAV_MAX_CONNECTIONS); retry later",
+                   "Retry-After: 5")
 
 
 class _Guarded:
@@ -95,7 +104,9 @@ class _Guarded:
             self._head_bytes += len(data) if end < 0 else end
             if self._head_bytes > self.max_header_bytes:
                 self._cancel()
-                self.transport.write(_HEAD_TOO_LARGE)
+                self.transport.write(raw_answer(
+                    "431 Request Header Fields Too Large",
+                    f"request head is over the limit of {self.max_header_bytes} bytes (PREFNAV_MAX_HEADER_BYTES)"))
                 self.transport.close()
                 return
             self._arm()  # only if not armed: the time runs from the request's first byte

@@ -4,7 +4,7 @@ from __future__ import annotations
 import re
 import unicodedata
 from datetime import datetime
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
@@ -208,5 +208,33 @@ class NextOut(BaseModel):
     B: Side | None = None
 
 
+class FieldError(BaseModel):
+    """One refused part of a request (422 only)."""
+
+    loc: list[str | int] = Field(description='Where: "body", "query" or "path", then the field names '
+                                             "(and list indices).")
+    msg: str = Field(description="What is wrong with it, as a sentence.")
+    type: str = Field(description='The kind of error: pydantic\'s ("missing", "string_too_long", ...), "value_error" '
+                                  "for the server's own rules.")
+    input: Any = Field(None, description="The value refused; a long one cut to its first 200 characters or to a "
+                                         "note of its size; non-finite numbers and unpaired surrogates as text.")
+    ctx: dict | None = Field(None, description="The rule's parameters (e.g. `le` of a bound).")
+
+
 class ErrorOut(BaseModel):
-    detail: str
+    """The body of every 4xx answer (and of 503): ``detail`` always, the other fields where they apply.
+
+    One shape for every refusal, whichever part of the server refuses: the token check (401,
+    403), the routes (404, 409, 422), routing (404, 405), the body and head limits (413, 431)
+    and the connection cap (503)."""
+
+    model_config = ConfigDict(extra="allow")
+    detail: str = Field(description="What went wrong, for people: names the field, the id or the state.")
+    errors: list[FieldError] | None = Field(None, description="422: each refused field (what `detail` says, for programs).")
+    field: str | None = Field(None, description="422 of one of the server's own cross-field rules: the field it names.")
+    state: str | None = Field(None, description="409 of a move the study's state does not allow: the state.")
+    iteration: int | None = Field(None, description="409 of a move the study's state does not allow: its iteration.")
+    query_id: int | None = Field(None, description="409 of a request_id already used: the query it voted on.")
+    choice: str | None = Field(None, description="409 of a contradicting vote: the choice already stored.")
+    excluded: bool | None = Field(None, description="409 of an exclusion that changes nothing: the participant's.")
+    allow_equal: bool | None = Field(None, description='409 of "equal" in a study that does not take it: false.')

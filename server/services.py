@@ -343,8 +343,9 @@ def cast_vote(session: Session, participant: Participant, query_id: int, choice:
         raise InvalidInput("choice must be 'A', 'B' or 'equal'", field="choice")
     study = get_study(session, participant.study_id, lock=True)
     if choice == EQUAL and not allows_equal(study):
-        raise InvalidInput("choice 'equal' is not an answer of this study (its setting allow_equal is off): "
-                           "choose 'A' or 'B'", field="choice")
+        # 409, not 422: "equal" is a valid answer, which this study's settings do not take.
+        raise Conflict("choice 'equal' is not an answer of this study (its setting allow_equal is off): "
+                       "choose 'A' or 'B'", allow_equal=False)
     q = session.get(Query, query_id)
     if (q is not None and q.participant_id == participant.id and q.shown_at is not None
             and (q.kind, q.iteration) == _open_round(study)):

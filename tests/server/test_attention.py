@@ -56,7 +56,7 @@ def test_checks_look_like_pairs_are_never_fitted_and_flag_the_inattentive(tmp_pa
         for key, bad in (("attention_rate", 0.6), ("attention_rate", -0.1), ("attention_rate", "x"),
                          ("attention_fail_share", 1.5), ("attention_fail_share", -0.01)):
             r = client.post("/api/studies", json={**STUDY, key: bad}, headers=admin)
-            assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == key, r.text
+            assert r.status_code == 422 and r.json()["errors"][0]["loc"][-1] == key, r.text
         plain = client.post("/api/studies", json={**STUDY, "name": "plain", "attention_rate": None,
                                                   "attention_fail_share": None}, headers=admin).json()
         assert plain["settings"]["attention_rate"] == 0.0 and plain["settings"]["attention_fail_share"] == 0.25

@@ -75,18 +75,18 @@ def test_422_messages_read_as_sentences_and_do_not_echo_long_inputs(server, admi
     """Before, our validators' messages came prefixed "Value error, " and a 5,000-character name
     was repeated back whole."""
     r = httpx.post(server.url + "/api/studies", json={"name": "x", "participants": ["a", "a"]}, headers=admin)
-    (err,) = r.json()["detail"]
+    (err,) = r.json()["errors"]
     assert r.status_code == 422 and err["loc"] == ["body", "participants"], r.text
     assert err["msg"] == "participant names must be unique", err
     long = "n" * 5000
     r = httpx.post(server.url + "/api/studies", json={"name": long, "participants": ["a"]}, headers=admin)
-    (err,) = r.json()["detail"]
+    (err,) = r.json()["errors"]
     assert r.status_code == 422 and err["loc"] == ["body", "name"] and err["type"] == "string_too_long", r.text
     assert err["input"] == "n" * 200 + "... (5000 characters)"
     assert len(r.text) < 1000
     # a missing field echoes the whole body: that too is not repeated when it is long
     r = httpx.post(server.url + "/api/studies", json={"name": "x", "notes": ["y" * 50] * 100}, headers=admin)
-    errs = {e["loc"][-1]: e for e in r.json()["detail"]}
+    errs = {e["loc"][-1]: e for e in r.json()["errors"]}
     assert r.status_code == 422 and errs["participants"]["type"] == "missing", r.text
     assert errs["participants"]["input"] == "(dict of 5424 characters as JSON, not repeated)", errs
     assert errs["notes"]["input"] == "(list of 5400 characters as JSON, not repeated)", errs  # an unknown field

@@ -98,8 +98,10 @@ def test_a_head_too_large_is_431(srv):
         for _ in range(20):  # 20 kB of headers, over the 8 kB
             if not raw.send_quietly(s, b"X-Big: " + b"y" * 1000 + b"\r\n"):
                 break
-        status, _ = raw.read_answer(s)
+        status, answer = raw.read_answer(s)
         assert status == 431
+        # the error body of every refusal (server.schemas.ErrorOut)
+        assert answer.endswith(b'{"detail": "request head is over the limit of 8192 bytes (PREFNAV_MAX_HEADER_BYTES)"}'), answer
 
 
 def test_connections_beyond_the_cap_are_refused_at_once(srv):
@@ -107,7 +109,9 @@ def test_connections_beyond_the_cap_are_refused_at_once(srv):
     try:
         time.sleep(0.3)  # well within the request timeout: the first CAP are still open, idle
         with raw.connect(srv.port) as extra:
-            assert raw.read_answer(extra)[0] == 503
+            status, answer = raw.read_answer(extra)
+            assert status == 503 and b"Content-Type: application/json" in answer, answer
+            assert answer.endswith(b'{"detail": "too many connections (PREFNAV_MAX_CONNECTIONS); retry later"}'), answer
         refused = 0
         for s in socks:
             s.settimeout(0.05)

@@ -45,12 +45,12 @@ def test_equal_is_refused_unless_the_study_allows_it(tmp_path):
         assert nxt["allow_equal"] is False
         r = client.post("/api/me/votes", headers=bearer(tok),
                         json={"query_id": nxt["query_id"], "choice": "equal", "request_id": "x"})
-        assert r.status_code == 422 and "allow_equal" in r.json()["detail"], r.text
+        assert r.status_code == 409 and "allow_equal" in r.json()["detail"], r.text
         r = client.post("/api/me/votes", headers=bearer(tok),
                         json={"query_id": nxt["query_id"], "choice": "same", "request_id": "y"})
-        assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "choice", r.text
+        assert r.status_code == 422 and r.json()["errors"][0]["loc"][-1] == "choice", r.text
         bad = client.post("/api/studies", json={**STUDY, "allow_equal": "sometimes"}, headers=admin)
-        assert bad.status_code == 422 and bad.json()["detail"][0]["loc"][-1] == "allow_equal", bad.text
+        assert bad.status_code == 422 and bad.json()["errors"][0]["loc"][-1] == "allow_equal", bad.text
 
 
 def test_ties_are_stored_exported_and_left_out_of_the_fit(tmp_path, monkeypatch):

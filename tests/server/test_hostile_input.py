@@ -58,12 +58,14 @@ def client(tmp_path_factory):
 
 def _check_422(r, field):
     assert r.status_code == 422, (r.status_code, r.text)
-    detail = r.json()["detail"]  # the answer is JSON that parses
-    assert isinstance(detail, list) and detail
-    locs = [e["loc"] for e in detail]
+    body = r.json()  # the answer is JSON that parses
+    errors = body["errors"]
+    assert isinstance(errors, list) and errors and isinstance(body["detail"], str)
+    locs = [e["loc"] for e in errors]
     assert all(loc[0] == "body" for loc in locs), locs
     if field is not None:
         assert any(field in map(str, loc) for loc in locs), (field, locs)
+        assert field in body["detail"], body
 
 
 @pytest.mark.parametrize(("body", "field"), STUDY_BODIES)
@@ -82,6 +84,6 @@ def test_a_vote_body_json_cannot_echo_is_a_422_naming_the_field(client, body, fi
 def test_the_echoed_input_says_what_was_sent(client):
     r = client.post("/api/me/votes", content='{"query_id": NaN, "choice": "A", "request_id": "a\\ud800"}',
                     headers={**bearer(client.participant), **JSON})
-    by_field = {e["loc"][-1]: e for e in r.json()["detail"]}
+    by_field = {e["loc"][-1]: e for e in r.json()["errors"]}
     assert by_field["query_id"]["input"] == "NaN"
     assert by_field["request_id"]["input"] == "a\\ud800"

@@ -26,7 +26,7 @@ def test_repeats_come_back_swapped_are_reported_and_never_fitted(tmp_path, monke
     with app_client(tmp_path) as client:
         for bad in (-0.1, 0.6, "half"):
             r = client.post("/api/studies", json={**STUDY, "repeat_share": bad}, headers=admin)
-            assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "repeat_share", r.text
+            assert r.status_code == 422 and r.json()["errors"][0]["loc"][-1] == "repeat_share", r.text
         created = client.post("/api/studies", json=STUDY, headers=admin).json()
         assert created["settings"]["repeat_share"] == 0.5
         sid = created["id"]
@@ -104,7 +104,7 @@ def test_reliability_figures_over_http(tmp_path, monkeypatch):
     admin = bearer(ADMIN)
     with app_client(tmp_path) as client:
         r = client.post("/api/studies", json={**STUDY, "shared_share": 0.7}, headers=admin)
-        assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "shared_share", r.text
+        assert r.status_code == 422 and r.json()["errors"][0]["loc"][-1] == "shared_share", r.text
         created = client.post("/api/studies", json={**STUDY, "repeat_share": 0, "shared_share": 0.5},
                               headers=admin).json()
         sid, toks = created["id"], [p["token"] for p in created["participants"]]

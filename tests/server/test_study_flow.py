@@ -102,7 +102,7 @@ def test_text_with_control_characters_is_refused_before_storage(server, admin):
     for body, field in (({"name": "cafe\u0000", "participants": ["ann"]}, "name"),
                         ({"name": "cafe", "participants": ["ann", "b\u0000b"]}, "participants")):
         r = httpx.post(server.url + "/api/studies", headers=admin, json=body)
-        assert r.status_code == 422 and field in r.json()["detail"][0]["loc"], r.text
+        assert r.status_code == 422 and field in r.json()["errors"][0]["loc"], r.text
     assert httpx.get(server.url + "/api/studies", headers=admin).json() == before
 
 
