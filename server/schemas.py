@@ -6,9 +6,9 @@ import unicodedata
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, field_validator
 
-from server.config import Layout, bounded
+from server.config import STUDY_LIMITS, Layout
 from server.models import as_utc
 
 Name = Field(min_length=1, max_length=100)
@@ -16,14 +16,48 @@ Name = Field(min_length=1, max_length=100)
 UTCTime = Annotated[datetime, AfterValidator(as_utc)]
 
 
-class OptimizerSettings(BaseModel):
-    """Algorithm 2 hyperparameters (paper defaults when omitted). N_query = participants x pairs."""
+def _integral(v):
+    return int(v) if isinstance(v, float) and v.is_integer() else v
 
-    model_config = ConfigDict(extra="forbid")
-    n_top: int | None = Field(None, ge=1, le=1000)
-    n_update: int | None = Field(None, ge=1, le=100_000)
-    n_sample: int | None = Field(None, ge=1, le=100_000)
-    n_forward: int | None = Field(None, ge=2, le=1000)
+
+def whole(lo: int, hi: int):
+    """An integer from lo to hi as JSON Schema's "integer" has it: 3 and 3.0, never "3" or true.
+
+    The request bodies are strict (``strict=True``): before, pydantic's lax mode took
+    ``"recruitment": 0`` for false and ``"iterations": "5"`` for 5, which the schema refuses."""
+    return Annotated[int, Field(ge=lo, le=hi), BeforeValidator(_integral)]
+
+
+#: Request bodies: unknown fields refused, and values only of the JSON type the schema gives.
+REQUEST = ConfigDict(extra="forbid", strict=True)
+
+
+class OptimizerSettings(BaseModel):
+    """Algorithm 2 hyperparameters (paper defaults when omitted). N_query = participants x pairs, and
+    n_sample must be at least N_query (a rule between fields JSON Schema cannot state: 422 naming
+    optimizer)."""
+
+    model_config = REQUEST
+    n_top: whole(1, 1000) | None = None
+    n_update: whole(1, 100_000) | None = None
+    n_sample: whole(1, 100_000) | None = None
+    n_forward: whole(2, 1000) | None = None
+
+
+#: What :func:`_plain_text` lets through, as a JSON Schema ``pattern`` (the same in Python's ``re``, in
+#: ECMA-262 and in jsonschema-rs): no control character (Unicode category Cc). An unpaired
+#: surrogate, which it refuses too, is not a character JSON Schema can name; the descriptions say it.
+PLAIN = r"[^\u0000-\u001f\u007f-\u009f]"
+PLAIN_TEXT = f"^{PLAIN}*$"
+#: A participant name: plain text that starts and ends with a character that is not a space
+#: (``str.isspace``'s spaces, spelled out rather than ``\s``, whose engines differ).
+VISIBLE = r"[^\u0000-\u0020\u007f-\u00a0\u1680\u2000-\u200a\u2028\u2029\u202f\u205f\u3000]"
+PARTICIPANT_NAME = f"^{VISIBLE}({PLAIN}*{VISIBLE})?$"
+ParticipantName = Annotated[str, Field(min_length=1, max_length=100, json_schema_extra={"pattern": PARTICIPANT_NAME})]
+#: What ``completion_redirect`` accepts.
+HTTP_ADDRESS = r"^https?://[A-Za-z0-9._~:/?#@!$&'*+,;=%-]+$"
+Address = Annotated[str, Field(min_length=1, max_length=500, json_schema_extra={"pattern": HTTP_ADDRESS})]
+NO_CONTROL = " No control characters or unpaired surrogates."
 
 
 def _plain_text(v: str, what: str) -> str:
@@ -33,17 +67,36 @@ def _plain_text(v: str, what: str) -> str:
     return v
 
 
+#: The rules between fields of a new study that JSON Schema can state (:func:`server.services.create_study`
+#: and the route enforce them): a completion_redirect only with recruitment, and a round of at least two
+#: pairs, so one participant needs pairs_per_participant 2 or more. The third, n_sample >= participants x
+#: pairs_per_participant, is arithmetic between fields, which it cannot: OptimizerSettings says it in words.
+STUDY_RULES = {"allOf": [
+    {"if": {"required": ["completion_redirect"], "properties": {"completion_redirect": {"type": "string"}}},
+     "then": {"required": ["recruitment"], "properties": {"recruitment": {"const": True}}}},
+    {"if": {"properties": {"participants": {"maxItems": 1}}},
+     "then": {"properties": {"pairs_per_participant": {"not": {"const": 1}}}}},
+]}
+
+
 class StudyCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    name: str = Field(min_length=1, max_length=200)
-    participants: list[str] = Field(min_length=1, max_length=100)
+    """A new study. A round has participants x pairs_per_participant pairs, at least 2 (with the default
+    pairs_per_participant, from PREFNAV_STUDY_PAIRS_PER_PARTICIPANT, when it is not given)."""
+
+    model_config = ConfigDict(**REQUEST, json_schema_extra=STUDY_RULES)
+    name: str = Field(min_length=1, max_length=200, description="The study's name." + NO_CONTROL,
+                      json_schema_extra={"pattern": PLAIN_TEXT})
+    participants: list[ParticipantName] = Field(
+        min_length=1, max_length=100, json_schema_extra={"uniqueItems": True}, description=(
+            "The participants' names, unique, each 1-100 characters, not starting or ending with a space."
+            + NO_CONTROL))
     layout: Layout | None = None
-    agents: int | None = bounded("agents", None)
-    steps: int | None = bounded("steps", None)
-    pairs_per_participant: int | None = bounded("pairs_per_participant", None)
-    iterations: int | None = bounded("iterations", None)
-    validation_per_participant: int | None = bounded("validation_per_participant", None)
-    seed: int | None = Field(None, ge=0, le=2**31 - 1)
+    agents: whole(*STUDY_LIMITS["agents"]) | None = None
+    steps: whole(*STUDY_LIMITS["steps"]) | None = None
+    pairs_per_participant: whole(*STUDY_LIMITS["pairs_per_participant"]) | None = None
+    iterations: whole(*STUDY_LIMITS["iterations"]) | None = None
+    validation_per_participant: whole(*STUDY_LIMITS["validation_per_participant"]) | None = None
+    seed: whole(0, 2**31 - 1) | None = None
     auto_advance: bool | None = None
     watch_to_vote: bool | None = Field(None, description="Vote buttons enabled only after both runs were watched.")
     controller: Literal["policy", "scripted"] | None = None
@@ -63,8 +116,9 @@ class StudyCreate(BaseModel):
     recruitment: bool | None = Field(None, description=(
         "Open the study through one public link, /join/<token>?pid=<external id> (the answer's join_url, shown once): "
         "each external id gets the next free participant slot, the same one on a reload; a completion code is shown at the end."))
-    completion_redirect: str | None = Field(None, min_length=1, max_length=500, description=(
-        "With recruitment: the http(s) address the participant is sent back to at the end (a recruitment platform's)."))
+    completion_redirect: Address | None = Field(None, description=(
+        "With recruitment: the http(s) address the participant is sent back to at the end (a recruitment platform's); "
+        "no spaces or brackets. Refused without recruitment."))
     optimizer: OptimizerSettings | None = None
 
     @field_validator("completion_redirect")
@@ -84,9 +138,13 @@ class StudyCreate(BaseModel):
     @field_validator("participants")
     @classmethod
     def _names(cls, v: list[str]) -> list[str]:
-        names = [_plain_text(n, "a participant name").strip() for n in v]
+        names = [_plain_text(n, "a participant name") for n in v]
         if any(not n or len(n) > 100 for n in names):
             raise ValueError("each participant name must have 1-100 characters")
+        if any(n != n.strip() for n in names):
+            # Refused, not stripped: "ann" and "ann " would be two names to the schema's
+            # uniqueItems and one to the server (clients strip what people type: the dashboard, the CLI).
+            raise ValueError("a participant name must not start or end with a space")
         if len(set(names)) != len(names):
             raise ValueError("participant names must be unique")
         return names
@@ -94,10 +152,11 @@ class StudyCreate(BaseModel):
 
 class ExclusionChange(BaseModel):
     """Exclude a participant's votes from the next training (``excluded`` true) or include them again."""
-    model_config = ConfigDict(extra="forbid")
+    model_config = REQUEST
     participant: str = Field(min_length=1, max_length=100, description="The participant's name in the study.")
     excluded: bool
-    reason: str | None = Field(None, max_length=500, description="The experimenter's note, kept in the log.")
+    reason: Annotated[str, Field(max_length=500, json_schema_extra={"pattern": PLAIN_TEXT})] | None = Field(
+        None, description="The experimenter's note, kept in the log." + NO_CONTROL)
 
     @field_validator("reason")
     @classmethod
@@ -155,10 +214,11 @@ class StudyStatus(BaseModel):
 
 
 class VoteIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    query_id: int = Field(ge=1, le=2**31 - 1)
+    model_config = REQUEST
+    query_id: whole(1, 2**31 - 1)
     choice: Literal["A", "B", "equal"] = Field(description='"equal" only in a study with allow_equal')
-    request_id: str = Field(min_length=1, max_length=100)
+    request_id: str = Field(min_length=1, max_length=100, json_schema_extra={"pattern": PLAIN_TEXT}, description=(
+        "The client's id of this vote: the same again is a replay, answered with the stored vote." + NO_CONTROL))
 
     @field_validator("request_id")
     @classmethod
