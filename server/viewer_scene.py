@@ -8,19 +8,26 @@ import time
 
 import numpy as np
 
-from server.viewer_geometry import _quat_z, cafe_meshes
+from server.viewer_geometry import WALL_HEIGHT, _quat_z, cafe_meshes, fit_camera, screen_axes, view_direction
 from server.viewer_numbers import SIDE_HEX, labels_apart, numbers_html, speed_text
-from server.viewer_state import CAMERA_DIRECTION, ClientSession, FLOOR_COLOR, GAP, KIND_COLOR, LABEL_GAP_M, LABEL_SLACK_M, PairData, SIDE_COLOR, STOP_COLOR, TRAIL_STEPS, _guarded
+from server.viewer_state import CAMERA_ELEVATION_DEG, CAMERA_FOV, ClientSession, FIT_MARGINS, FLOOR_COLOR, GAP, KIND_COLOR, LABEL_GAP_M, LABEL_SLACK_M, PairData, SIDE_COLOR, STOP_COLOR, TITLE_Z, TRAIL_STEPS, _guarded
 
 
 class SceneMixin:
     """The scene part of :class:`server.viewer.StudyViewer` (its sessions, scene handles and lock)."""
 
     @staticmethod
-    def _offsets(layout_name: str) -> dict[str, float]:
+    def _view(layout_name: str) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+        """The camera's direction (scene to camera) for a layout, where each side's cafe goes
+        (``(x, y)`` offsets: B to the right of A on screen, :data:`GAP` apart), and the floor
+        direction leading away from the camera (the cafes' titles stand beyond their far wall)."""
         layout, _ = cafe_meshes(layout_name)
-        x0, _, x1, _ = layout.bounds
-        return {"A": 0.0, "B": (x1 - x0) + GAP}
+        x0, y0, x1, y1 = layout.bounds
+        direction = view_direction(layout.bounds, CAMERA_ELEVATION_DEG)
+        f, r, _ = screen_axes(direction)
+        across = abs(r[0]) * (x1 - x0) + abs(r[1]) * (y1 - y0)  # the cafe's width on screen
+        away = f[:2] / np.linalg.norm(f[:2])
+        return direction, {"A": np.zeros(2), "B": (across + GAP) * r[:2]}, away
 
     def _build_static(self, sess: ClientSession, name: str, sides: tuple[str, ...]) -> None:
         """The floors, walls and furniture of layout ``name`` for ``sides`` (kept while unchanged)."""
@@ -32,59 +39,66 @@ class SceneMixin:
         scene = sess.client.scene
         layout, meshes = cafe_meshes(name)
         x0, y0, x1, y1 = layout.bounds
-        handles = []
-        for side, off in self._offsets(name).items():
+        direction, offsets, away = self._view(name)
+        centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+        half_depth = 0.5 * (abs(away[0]) * (x1 - x0) + abs(away[1]) * (y1 - y0))
+        title_xy = centre + (half_depth + 0.4) * away  # beyond the far wall
+        handles, corners, titles = [], [], []
+        for side, off in offsets.items():
             if side not in sides:
                 continue
             root = f"/{side}"
-            handles.append(scene.add_frame(root, position=(off, 0.0, 0.0), show_axes=False))
+            handles.append(scene.add_frame(root, position=(off[0], off[1], 0.0), show_axes=False))
             handles.append(scene.add_box(f"{root}/floor", color=FLOOR_COLOR[side],
                                          dimensions=(x1 - x0 + 0.2, y1 - y0 + 0.2, 0.04),
-                                         position=((x0 + x1) / 2, (y0 + y1) / 2, -0.02),
+                                         position=(centre[0], centre[1], -0.02),
                                          cast_shadow=False, receive_shadow=False))
             for kind, (v, f) in meshes.items():
                 handles.append(scene.add_mesh_simple(f"{root}/{kind}", v, f, color=KIND_COLOR.get(kind, (160, 160, 160)),
                                                      flat_shading=True, cast_shadow=False, receive_shadow=False))
-            handles.append(scene.add_label(f"{root}/title", f"Robots {side}", position=((x0 + x1) / 2, y1 + 0.4, 1.2),
+            handles.append(scene.add_label(f"{root}/title", f"Robots {side}", position=(*title_xy, TITLE_Z),
                                            anchor="bottom-center", font_screen_scale=2.2))
+            corners += [(x + off[0], y + off[1], z) for x in (x0 - 0.1, x1 + 0.1) for y in (y0 - 0.1, y1 + 0.1)
+                        for z in (0.0, WALL_HEIGHT + 0.3)]  # the floor, and the tallest furniture's height
+            titles.append((title_xy[0] + off[0], title_xy[1] + off[1], TITLE_Z))
         sess.scene["static"] = handles
         sess.scene["static_sides"] = sides
         sess.layout_built = name
-        offs = [off for side, off in self._offsets(name).items() if side in sides]
-        self._fit_camera(sess, (x0 + min(offs), y0, x1 + max(offs), y1))
+        offs = np.array([off for side, off in offsets.items() if side in sides])
+        sess.scene["fit_box"] = (x0 + offs[:, 0].min(), y0 + offs[:, 1].min(), x1 + offs[:, 0].max(), y1 + offs[:, 1].max())
+        sess.scene["fit_points"] = np.array(corners + titles)
+        sess.scene["fit_direction"] = direction
+        self._fit_camera(sess)
 
-    def _fit_camera(self, sess: ClientSession, box: tuple[float, float, float, float]) -> None:
-        """Frame the floor box ``(x0, y0, x1, y1)`` in this client's canvas (its aspect and fov).
+    def _fit_camera(self, sess: ClientSession) -> None:
+        """Frame the cafes (``sess.scene["fit_points"]``) in this client's canvas, as large as
+        its shape allows (:func:`server.viewer_geometry.fit_camera`).
 
-        The canvas shrinks once the docked panel appears, so the view is fitted again when the
-        camera reports a new aspect, as long as the participant has not moved the camera.
+        The canvas shrinks once the docked panel appears, and a window may be resized, so the
+        view is fitted again when the camera reports a new aspect, as long as the participant has
+        not moved the camera.
         """
         cam = sess.client.camera
-        if "fit_box" not in sess.scene:
+        if "fit_hooked" not in sess.scene:
             cam.on_update(lambda c: self._refit(sess))
-        sess.scene["fit_box"] = box
+            sess.scene["fit_hooked"] = True
         try:
-            aspect, fov = float(cam.aspect), float(cam.fov)
+            aspect = float(cam.aspect)
         except Exception:  # noqa: BLE001 - no camera message yet: keep the default view
             return
-        if not (aspect > 0 and 0 < fov < math.pi):
+        if not aspect > 0:
             return
-        x0, y0, x1, y1 = box
-        half_w = 0.5 * (x1 - x0) + 1.0
-        half_h = 0.5 * ((y1 - y0) * CAMERA_DIRECTION[2] + 2.0)  # floor depth as seen from above, plus labels
-        t = math.tan(fov / 2)
-        # The near (entrance) edge is closer to the camera than the centre, so it looks wider.
-        near_gain = 0.5 * (y1 - y0) * math.hypot(CAMERA_DIRECTION[0], CAMERA_DIRECTION[1])
-        dist = max(half_w / (t * aspect) + near_gain, half_h / t) * 1.03
-        look = np.array([(x0 + x1) / 2, (y0 + y1) / 2 - 0.2, 0.0])
-        cam.position = tuple(look + dist * CAMERA_DIRECTION)  # (moving the position also moves look_at)
-        cam.look_at = tuple(look)
+        cam.fov = CAMERA_FOV
+        position, look_at = fit_camera(sess.scene["fit_points"], sess.scene["fit_direction"], CAMERA_FOV,
+                                       aspect, FIT_MARGINS)
+        cam.position = tuple(position)  # (moving the position also moves look_at)
+        cam.look_at = tuple(look_at)
         sess.scene["fit"] = (aspect, np.array(cam.position, dtype=float))
 
     @_guarded
     def _refit(self, sess: ClientSession) -> None:
         fit = sess.scene.get("fit")
-        if fit is None or "fit_box" not in sess.scene:
+        if fit is None or "fit_points" not in sess.scene:
             return
         aspect, pos = fit
         cam = sess.client.camera
@@ -93,7 +107,7 @@ class SceneMixin:
         if np.linalg.norm(np.asarray(cam.position, dtype=float) - pos) > 0.05:
             return  # the participant moved the camera: leave it
         with sess.lock:
-            self._fit_camera(sess, sess.scene["fit_box"])
+            self._fit_camera(sess)
 
     def _build_dynamic(self, sess: ClientSession, pair: PairData) -> None:
         scene = sess.client.scene

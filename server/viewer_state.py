@@ -37,9 +37,16 @@ MIN_IDLE = 0.2  #: the playback thread rests at least this share of a frame peri
 #: playback between two drawn frames counts as watched.
 MAX_FRAME_GAP_S = 0.5
 GAP = 3.0  #: metres between the two cafes
-CAMERA_POSITION = (15.5, -8.0, 15.0)  #: before the scene is fitted to the client's canvas
-CAMERA_LOOK_AT = (15.5, 4.4, 0.0)
-CAMERA_DIRECTION = np.array([0.0, -0.56, 0.83]) / math.hypot(0.56, 0.83)  #: from the entrance side, 56° up
+#: The view: from a cafe's -x side (its longer side leads away, so the cafes side by side fit a
+#: landscape canvas; ``viewer_geometry.view_direction``), this far above the floor, with this
+#: vertical field of view (viser's default of 75° stretches the near edge); the fit keeps these
+#: shares of the canvas free (top, right, bottom, left), the top for the "Robots A" titles.
+CAMERA_ELEVATION_DEG = 70.0
+CAMERA_FOV = math.radians(45.0)
+FIT_MARGINS = (0.08, 0.02, 0.03, 0.02)
+CAMERA_POSITION = (-2.2, -1.5, 25.7)  #: before the scene is fitted to the client's canvas (the cafes' fit at 1000 x 813 px)
+CAMERA_LOOK_AT = (7.2, -1.5, 0.0)
+TITLE_Z = 1.2  #: metres above the floor of the "Robots A" / "Robots B" titles
 LABEL_GAP_M = 0.6  #: a speed label is dropped while its robot is this close to one whose label shows
 SIDE_COLOR = {"A": (37, 99, 235), "B": (234, 88, 12)}
 STOP_COLOR = (220, 38, 38)
