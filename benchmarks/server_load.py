@@ -1,8 +1,9 @@
 """Server speed: vote latency under 50 concurrent participants while the worker renders and
 trains, and iteration turnaround under that vote load, with the worker as a thread of the
-server and as its own process (``prefnav worker``), both in one run.
+server and as its own process (``prefnav worker``), and with one commit per vote or group commit
+(``PREFNAV_VOTE_BATCH_MAX``), in one run: issue 30's design before and after by default.
 
-For each worker mode (``--worker``) a real uvicorn server starts on a fresh SQLite file (loopback):
+For each configuration (``--configs``) a real uvicorn server starts on a fresh SQLite file (loopback):
 1. a paper-sized study keeps the worker busy throughout (5 participants x 2 pairs, N_update
    10,000, N_sample 3,500, N_forward 50, 10 agents, 500 steps, the shipped policy if present):
    its participants vote as soon as a round is open, so the worker renders a round, retrains,
@@ -52,12 +53,13 @@ class Server:
 
     def __init__(self, data_dir: Path, controller: str, http: str = "auto", loop: str = "auto",
                  viser_port: int | None = None, worker_poll_s: float = 0.1, gc_freeze: bool | None = None,
-                 worker: str = "thread"):
+                 worker: str = "thread", vote_batch: int | None = None):
         port = _free_port()
         env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
                "PREFNAV_CONTROLLER": controller, "PREFNAV_WORKER_POLL_S": str(worker_poll_s),
                "PREFNAV_VISER_PORT": str(viser_port or _free_port()),
-               **({} if gc_freeze is None else {"PREFNAV_GC_FREEZE": str(gc_freeze).lower()})}
+               **({} if gc_freeze is None else {"PREFNAV_GC_FREEZE": str(gc_freeze).lower()}),
+               **({} if vote_batch is None else {"PREFNAV_VOTE_BATCH_MAX": str(vote_batch)})}
         self.procs = [subprocess.Popen(
             [sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--port", str(port),
              "--log-level", "warning", "--http", http, "--loop", loop],
@@ -242,8 +244,10 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="turnarounds of the busy study to take the median of (at least)")
     ap.add_argument("--latency-repeats", type=int, default=3, help="vote-latency runs per load (median of each figure)")
     ap.add_argument("--think", type=float, default=2.0, help="longest pause between a participant's votes (paced load)")
-    ap.add_argument("--worker", choices=("thread", "process", "both"), default="both",
-                    help="the worker as a thread of the server, as its own process (prefnav worker), or both in turn")
+    ap.add_argument("--configs", default="thread:1,process:64",
+                    help="servers to measure in turn, WORKER:BATCH each: the worker as a `thread` of the server or "
+                         "its own `process` (prefnav worker), and the most votes per transaction (1: one commit per "
+                         "vote). Default: issue 30's design before (thread:1) and after (process:64)")
     ap.add_argument("--idle-worker", action="store_true", help="measure the votes without the busy study (no turnaround)")
     ap.add_argument("--skip-turnaround", action="store_true")
     ap.add_argument("--skip-latency", action="store_true", help="measure only the iteration turnaround")
@@ -254,6 +258,11 @@ def main() -> None:
     for name in ("repeats", "latency_repeats", "participants", "pairs"):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be at least 1")
+    try:
+        configs = [(w, int(b)) for w, b in (c.split(":") for c in args.configs.split(","))]
+        assert all(w in ("thread", "process") and b >= 1 for w, b in configs)
+    except (ValueError, AssertionError):
+        ap.error(f"--configs {args.configs!r}: expected WORKER:BATCH items such as thread:1,process:64")
     if args.skip_latency and (args.skip_turnaround or args.idle_worker):
         ap.error("--skip-latency with --skip-turnaround or --idle-worker leaves nothing to measure")
     from policies.policy import DEFAULT_CHECKPOINT
@@ -264,11 +273,12 @@ def main() -> None:
     # 50 threads and be counted as server latency; a browser has none of that.
     gc.collect()
     gc.freeze()
-    for mode in ("thread", "process") if args.worker == "both" else (args.worker,):
+    for mode, batch in configs:
         with tempfile.TemporaryDirectory() as tmp:
-            server = Server(Path(tmp), controller, args.http, args.loop, worker=mode)
+            server = Server(Path(tmp), controller, args.http, args.loop, worker=mode, vote_batch=batch)
             try:
-                out += [{**o, "worker": mode} for o in measure(server.url, controller, args, busy=not args.idle_worker)]
+                out += [{**o, "worker": mode, "vote_batch_max": batch}
+                        for o in measure(server.url, controller, args, busy=not args.idle_worker)]
             finally:
                 server.stop()
     # What "auto" resolved to: uvicorn takes httptools and uvloop when they are installed.

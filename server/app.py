@@ -111,7 +111,7 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
     app.state.settings, app.state.db, app.state.worker = settings, db, worker
     app.state.admin_token_generated = fresh
     app.state.notify = worker.notify
-    app.state.votes = VoteWriter(db, on_commit=lambda: app.state.notify())
+    app.state.votes = VoteWriter(db, on_commit=lambda: app.state.notify(), max_batch=settings.vote_batch_max)
     app.state.viewer = None  # the viser participant viewer, started in the lifespan
     # A pair is ~0.5 MB of JSON and about a fifth of that gzipped.
     app.add_middleware(GZipMiddleware, minimum_size=1024)

@@ -89,6 +89,9 @@ class Settings(BaseSettings):
                           "the garbage collector's full passes, each of which otherwise stalls every request.")
     run_worker: bool = Field(True, description="Run a background worker for this server at all (off for API-only replicas, "
                                                 "when another `prefnav worker` serves the database).")
+    vote_batch_max: int = Field(
+        64, ge=1, le=1000, description="Votes written in one transaction at most (group commit: the votes that arrive "
+                                       "together share one fsync); 1 writes each vote on its own.")
     worker_mode: Literal["process", "thread"] = Field(
         "process", description="How `prefnav serve` runs its worker: `process`, a `prefnav worker` beside the server "
                                "(rendering and training then never hold the server's interpreter while votes wait), "
