@@ -405,9 +405,11 @@ def me_next(request: Request, response: Response, session: SessionDep, read: Rea
 
 
 @router.post("/me/votes", response_model=VoteOut, tags=["participant"], responses=refusals(
-    *PARTICIPANT_ONLY, 404, 409, 422, s404="The query is not one of this participant's.",
+    *PARTICIPANT_ONLY, 404, 409, 422, 503, s404="The query is not one of this participant's.",
     s409='The pair was not shown yet, its round is not open, a different vote (same pair or request_id) is stored, '
-         'or "equal" in a study without allow_equal.'))
+         'or "equal" in a study without allow_equal.',
+    s503="Too many open connections, or the vote could not be stored just now: send it again with the same "
+         "request_id (nothing of it was stored)."))
 def me_vote(body: VoteIn, request: Request, me: ParticipantDep):
     # Written with the votes that arrive at the same time, in one transaction; answered only once
     # it committed (server.vote_batch).
