@@ -177,6 +177,13 @@ def study_create(
     validation: Optional[int] = typer.Option(None, "--validation", min=0, max=50, help="Validation judgements per participant."),
     seed: Optional[int] = typer.Option(None, "--seed", min=0),
     controller: Optional[str] = typer.Option(None, "--controller", help="policy or scripted."),
+    allow_equal: bool = typer.Option(False, "--allow-equal", help='A third answer, "about equal" (default: forced choice, as in the paper).'),
+    repeat_share: Optional[float] = typer.Option(None, "--repeat-share", min=0.0, max=0.5, help="Share of earlier pairs shown again with the sides swapped (self-consistency)."),
+    shared_share: Optional[float] = typer.Option(None, "--shared-share", min=0.0, max=0.5, help="Pairs other participants answered, as a share of one's own (agreement between participants)."),
+    attention_rate: Optional[float] = typer.Option(None, "--attention-rate", min=0.0, max=0.5, help="Share of pairs that are attention checks."),
+    attention_fail_share: Optional[float] = typer.Option(None, "--attention-fail-share", min=0.0, max=1.0, help="Flag a participant who failed more than this share of their attention checks (default 0.25)."),
+    recruitment: bool = typer.Option(False, "--recruitment", help="Open the study through one public link (printed once) that hands each external id (?pid=) a free slot."),
+    completion_redirect: Optional[str] = typer.Option(None, "--completion-redirect", help="With --recruitment: the http(s) address participants are sent back to at the end."),
     links: Optional[Path] = typer.Option(
         None, "--links", dir_okay=False,
         help="Also write the links to this new JSON file (as POST /api/studies answers; `prefnav bots --links` reads it)."),
@@ -186,7 +193,7 @@ def study_create(
 
     from server.errors import ServiceError
     from server.schemas import StudyCreate
-    from server.services import create_study
+    from server.services import create_study, open_recruitment
 
     settings = _settings()
     if links is not None:  # checked first: the tokens exist only now, a file that cannot take them loses them
@@ -199,15 +206,23 @@ def study_create(
     try:
         body = StudyCreate(name=name, participants=names, iterations=iterations, pairs_per_participant=pairs,
                            steps=steps, agents=agents, validation_per_participant=validation, seed=seed,
-                           controller=controller)
+                           controller=controller, allow_equal=allow_equal or None, repeat_share=repeat_share,
+                           shared_share=shared_share, attention_rate=attention_rate,
+                           attention_fail_share=attention_fail_share, recruitment=recruitment or None,
+                           completion_redirect=completion_redirect)
     except ValidationError as exc:
         err = exc.errors()[0]
         raise typer.BadParameter(err["msg"].removeprefix("Value error, "), param_hint="--" + str(err["loc"][0]).replace("_", "-")) from None
+    if completion_redirect is not None and not recruitment:
+        raise typer.BadParameter("only a study with --recruitment sends participants back", param_hint="--completion-redirect")
     db = _study_db(settings)
+    join_token = None
     try:
         with db.session() as s:
             study, tokens = create_study(s, body.name, body.participants,
-                                         **body.model_dump(exclude={"name", "participants"}, exclude_none=True))
+                                         **body.model_dump(exclude={"name", "participants", "recruitment"}, exclude_none=True))
+            if recruitment:
+                join_token = open_recruitment(s, study)
     except ServiceError as exc:
         option = {"pairs_per_participant": "--pairs", "participants": "--participants"}.get(exc.extra.get("field"))
         raise typer.BadParameter(exc.message, param_hint=option) from None
@@ -216,6 +231,8 @@ def study_create(
     typer.echo(f"study {study.id} '{study.name}' created (iteration 1 renders when the server runs)")
     for n, t in tokens:
         typer.echo(f"  {n}: {settings.base_url}/p/{t}")
+    if join_token is not None:
+        typer.echo(f"recruitment link (shown only now; add ?pid=<external id>): {settings.base_url}/join/{join_token}")
     if links is not None:
         try:
             _write_links(links, study, tokens, settings.base_url, replace=False)

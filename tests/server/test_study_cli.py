@@ -112,3 +112,39 @@ def test_create_writes_the_links_file_that_bots_read_and_never_overwrites_one(cl
     assert json.loads(links.read_text()) == doc
     code, out = cli("status")
     assert code == 0 and "study 1 'pilot'" in out and "study 2" not in out, out
+
+
+def test_create_takes_the_reliability_and_recruitment_settings(cli):
+    import re
+
+    from sqlalchemy import select
+
+    from server import services as svc
+    from server.models import Study
+
+    code, out = cli("create", "--name", "careful", "--participants", "ann,bob,cy", "--allow-equal",
+                    "--repeat-share", "0.2", "--shared-share", "0.1", "--attention-rate", "0.25",
+                    "--attention-fail-share", "0.5", "--recruitment", "--completion-redirect", "https://panel.example/done")
+    assert code == 0, out
+    join = re.search(r"recruitment link \(shown only now; add \?pid=<external id>\): http://study\.example/join/(\S+)", out)
+    assert join, out
+    db = Database(cli.url)
+    try:
+        with db.session() as s:
+            study = s.scalars(select(Study)).one()
+            assert {k: study.settings[k] for k in ("allow_equal", "repeat_share", "shared_share", "attention_rate",
+                                                    "attention_fail_share", "recruitment", "completion_redirect")} == {
+                "allow_equal": True, "repeat_share": 0.2, "shared_share": 0.1, "attention_rate": 0.25,
+                "attention_fail_share": 0.5, "recruitment": True, "completion_redirect": "https://panel.example/done"}
+            # the printed link is the study's: it hands out a slot
+            assert svc.join(s, join.group(1), "ext-1")
+    finally:
+        db.dispose()
+    # each refused by its own option's name, and nothing created
+    for args, option in ((["--repeat-share", "0.9"], "--repeat-share"),
+                         (["--completion-redirect", "https://panel.example/done"], "--completion-redirect"),
+                         (["--recruitment", "--completion-redirect", "javascript:alert(1)"], "--completion-redirect")):
+        code, out = cli("create", "--name", "bad", "--participants", "dee", *args)
+        assert code == 2 and option in out, (args, out)
+    code, out = cli("status")
+    assert "study 2" not in out, out
