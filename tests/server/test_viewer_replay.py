@@ -55,6 +55,7 @@ def test_replay_plays_a_pair_and_refuses_trajectories_of_two_layouts(migrated_db
     finally:
         viewer.stop()
     assert any(n.startswith("/A/robots") for n in names) and any(n.startswith("/B/robots") for n in names), sorted(names)
+    assert {"/A/title", "/B/title"} <= names, sorted(names)  # "Robots A", "Robots B" over their cafes
     assert any(f"These trajectories differ in layout (#{mixed[0]}: cafe, #{mixed[1]}: structured)" in t
                for t in texts), texts
     assert not any("/robots" in n for n in refused_names), sorted(refused_names)
