@@ -8,11 +8,11 @@ from __future__ import annotations
 import io
 import time
 
-import httpx
 import numpy as np
 import pytest
 
-from tests.e2e.conftest import E2E_OPTIMIZER, admin_headers
+from tests.e2e.conftest import E2E_OPTIMIZER
+from tests.server.conftest import create_study
 
 pytestmark = pytest.mark.e2e
 
@@ -47,15 +47,14 @@ def measure(png: bytes) -> dict:
 def test_the_cafes_fill_the_3d_area_at_common_window_sizes(browser, e2e_server, artifacts):
     from playwright.sync_api import expect
 
-    body = {"name": "Camera fit (e2e)", "participants": ["f1"], "steps": 20, "agents": 2, "iterations": 1,
-            "pairs_per_participant": 2, "optimizer": E2E_OPTIMIZER}
-    created = httpx.post(e2e_server.url + "/api/studies", json=body, headers=admin_headers(), timeout=30).json()
+    link = create_study(e2e_server.url, ["f1"], name="Camera fit (e2e)", agents=2, iterations=1,
+                        pairs_per_participant=2, optimizer=E2E_OPTIMIZER)["participants"][0]["url"]
     ctx = browser.new_context(viewport={"width": 1400, "height": 860})
     page = ctx.new_page()
-    page.goto(created["participants"][0]["url"])
-    page.click("#start")
+    page.goto(link)
+    page.click("#start")  # the empty cafes under "Not started yet"
     viewer = page.frame_locator("#viewer")
-    expect(viewer.get_by_role("heading", name="Not started yet")).to_be_visible(timeout=30_000)
+    expect(viewer.get_by_text("This study has not started yet")).to_be_visible(timeout=30_000)
     close = viewer.locator("[class*=Notification-closeButton]")  # viser's "software WebGL" note
     if close.count():
         close.first.click()
