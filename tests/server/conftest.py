@@ -85,6 +85,7 @@ class ServerProcess:
             except httpx.HTTPError:
                 pass
             time.sleep(0.2)
+        self.kill()  # else a server that starts late outlives the test and loads the machine for the next
         raise RuntimeError("server did not start")
 
     def kill(self) -> None:
