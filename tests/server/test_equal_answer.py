@@ -12,7 +12,7 @@ from prefnav_cli.main import app as cli_app
 from server.models import Vote
 from server.render import Renderer
 from server.worker import Worker
-from tests.server.conftest import ADMIN, bearer
+from tests.server.conftest import ADMIN, bearer, vote_round
 from tests.server.inproc import app_client
 
 STUDY = {"name": "ties", "participants": ["ann", "bob"], "agents": 1, "steps": 10, "iterations": 1,
@@ -23,14 +23,7 @@ STUDY = {"name": "ties", "participants": ["ann", "bob"], "agents": 1, "steps": 1
 def _round(client, tokens, choices):
     """Each participant answers their open pairs with the next of ``choices``; returns the pairs."""
     it = iter(choices)
-    seen = []
-    for tok in tokens:
-        while (nxt := client.get("/api/me/next", headers=bearer(tok)).json())["status"] == "pair":
-            seen.append(nxt)
-            r = client.post("/api/me/votes", headers=bearer(tok), json={
-                "query_id": nxt["query_id"], "choice": next(it), "request_id": f"v{nxt['query_id']}"})
-            assert r.status_code == 200, r.text
-    return seen
+    return [pair for tok in tokens for pair in vote_round(client, tok, lambda _pair: next(it))]
 
 
 def test_equal_is_refused_unless_the_study_allows_it(tmp_path):
