@@ -20,6 +20,7 @@ from fastapi.staticfiles import StaticFiles
 
 from server import services as svc
 from server.api import SessionDep
+from server.errors import Conflict, InvalidInput, NotFound, ServiceError
 
 FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
 PLACEHOLDER = "/*PREFNAV_CONFIG*/{}"
@@ -42,9 +43,13 @@ def viewer_config(request: Request) -> dict:
             "viserUrl": settings.viser_public_url.rstrip("/") if settings.viser_public_url else None}
 
 
-def _page(name: str, config: dict, status_code: int = 200) -> HTMLResponse:
+def _html(name: str, config: dict) -> str:
     cfg = json.dumps(config).replace("</", "<\\/")
-    return HTMLResponse(_template(name).replace(PLACEHOLDER, cfg), status_code=status_code, headers=HEADERS)
+    return _template(name).replace(PLACEHOLDER, cfg)
+
+
+def _page(name: str, config: dict, status_code: int = 200) -> HTMLResponse:
+    return HTMLResponse(_html(name, config), status_code=status_code, headers=HEADERS)
 
 
 @router.get("/p/{token}")
@@ -60,11 +65,45 @@ def participant_page(token: str, request: Request, session: SessionDep) -> HTMLR
                                       **viewer_config(request)})
 
 
-@router.get("/join/{join_token}")
-def join_page(join_token: str, session: SessionDep, pid: str | None = None) -> RedirectResponse:
+#: What a person sees when a recruitment link is refused (status, heading, text): the page of a
+#: bad participant link with its own words. Never the pid: a refused one is not echoed.
+_JOIN_REFUSALS = {
+    NotFound.status_code: (
+        "This link does not work",
+        "This recruitment link is not open. Please go back to the recruitment site and open the study "
+        "from there; if it still does not work, contact the study team through that site."),
+    Conflict.status_code: (
+        "This study is full",
+        "Thank you for your interest. Every place in this study is taken, so no one else can take part now; "
+        "nothing about you was stored here. Please go back to the recruitment site."),
+    InvalidInput.status_code: (
+        "This link is incomplete",
+        "The link lacks a valid participant id (its <code>pid</code> part). Please go back to the recruitment "
+        "site and open the study from there, exactly as it is given."),
+}
+_INVALID_SECTION = re.compile(r'(<section[^>]*\bid="invalid"[^>]*>).*?(</section>)', re.DOTALL)
+
+
+def _refusal_page(request: Request, exc: ServiceError) -> HTMLResponse:
+    heading, text = _JOIN_REFUSALS.get(exc.status_code, _JOIN_REFUSALS[NotFound.status_code])
+    html = _html("participant.html", {"valid": False, **viewer_config(request)})
+    html = _INVALID_SECTION.sub(lambda m: f"{m.group(1)}\n    <h1>{heading}</h1>\n    <p>{text}</p>\n  {m.group(2)}",
+                                html, count=1)
+    return HTMLResponse(html, status_code=exc.status_code, headers=HEADERS)
+
+
+@router.get("/join/{join_token}", response_model=None)
+def join_page(join_token: str, request: Request, session: SessionDep,
+              pid: str | None = None) -> RedirectResponse | HTMLResponse:
     """A study's public recruitment link: ``?pid=`` (the recruitment platform's participant id)
-    gets its participant slot, the same on a reload, and is sent on to that slot's page."""
-    token = svc.join(session, join_token, pid)
+    gets its participant slot, the same on a reload, and is sent on to that slot's page. A
+    refusal (404 no such link, 409 every slot taken, 422 a bad pid) is a page a person reads,
+    with the same status, like the page of a bad ``/p/`` link."""
+    try:
+        token = svc.join(session, join_token, pid)
+    except (NotFound, Conflict, InvalidInput) as exc:
+        session.rollback()
+        return _refusal_page(request, exc)
     session.commit()
     return RedirectResponse(f"/p/{token}", status_code=303, headers=HEADERS)
 
