@@ -284,6 +284,15 @@ def _job_line(job: dict | None) -> str:
     return line
 
 
+def _k_of_n_text(v: dict) -> str:
+    """``k of n`` judgements preferred w_best, its rate and Wilson 95 % CI, the ties and what is still out."""
+    if not v["n"]:
+        return f"no decisive judgement yet ({v['ties']} about equal, {v['total']} pairs)"
+    lo, hi = v["ci95"]
+    return (f"w_best preferred in {v['k']} of {v['n']} ({v['rate']:.0%}, 95% CI {lo:.0%}-{hi:.0%}); "
+            f"{v['ties']} about equal; {v['total']} pairs")
+
+
 @study_app.command("status")
 def study_status(
     study_id: Optional[int] = typer.Argument(None, min=1, help="One study, in full (default: every study, a line each)."),
@@ -297,6 +306,7 @@ def study_status(
 
     db = _study_db()
     rels: dict = {}
+    validation = None
     try:
         with db.read_session() as r:
             if study_id is None:
@@ -308,6 +318,7 @@ def study_status(
                     raise typer.BadParameter(exc.message, param_hint="STUDY_ID") from None
                 rows = [svc.status(r, study)]
                 rels = {study.id: svc.reliability(r, study)}
+                validation = svc.validation_result(r, study)
     finally:
         db.dispose()
     if not rows:
@@ -332,6 +343,10 @@ def study_status(
             typer.echo(f"  agreement between participants: alpha {alpha}{ci} over {ag['units']} pairs judged by more than one")
         if st["w_best"] is not None:
             typer.echo(f"  w_best: {svc.P.describe(st['w_best'])}")
+        if study_id is not None and validation:
+            typer.echo(f"  validation: {_k_of_n_text(validation)}")
+            if inc := validation.get("included"):
+                typer.echo(f"  validation without {', '.join(inc['excluded'])} (excluded): {_k_of_n_text(inc)}")
         if st["job"] and st["job"]["error"] and st["job"]["status"] != "done":
             typer.echo("  last error: " + st["job"]["error"].rstrip().replace("\n", "\n    "))
         if st["next_action"] == "retry_job":

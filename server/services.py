@@ -273,20 +273,27 @@ def _open_queries(study: Study):
     return None if open_round is None else (Query.kind == open_round[0], Query.iteration == open_round[1])
 
 
+#: The done message's link back to a recruitment study's ``completion_redirect``.
+RETURN_LINK_TEXT = "Return to the recruitment site"
+
+
+def _done(study: Study, why: str) -> dict:
+    done = completion(study)
+    extra = ""
+    if done.get("completion_code"):
+        extra = f"\n\nYour completion code: **{done['completion_code']}**"
+        if done.get("completion_redirect"):
+            extra += f"\n\n[{RETURN_LINK_TEXT}]({done['completion_redirect']})"
+    return {"status": "done", "title": "Done, thank you!", "message": f"Done, thank you! {why}" + extra, **done}
+
+
 def next_for(session: Session, participant: Participant) -> dict:
     """The participant's next unanswered pair, or a waiting / done status. Reads only, so a
     read session serves it (polls while waiting never queue on the write lock); a pair first
     shown is then stamped by :func:`mark_shown` in a write session."""
     study = get_study(session, participant.study_id)  # this session's view, not the caller's
     if study.state == "done":
-        done = completion(study)
-        extra = ""
-        if done.get("completion_code"):
-            extra = f"\n\nYour completion code: **{done['completion_code']}**"
-            if done.get("completion_redirect"):
-                extra += f"\n\n[Return to the recruitment site]({done['completion_redirect']})"
-        return {"status": "done", "title": "Done, thank you!",
-                "message": "Done, thank you! All judgements of this study are in." + extra, **done}
+        return _done(study, "All judgements of this study are in.")
     cond = _open_queries(study)
     if cond is None:
         if study.state == "draft":  # before iteration 1: no round has ever been open
@@ -306,6 +313,10 @@ def next_for(session: Session, participant: Participant) -> dict:
         return {"status": "waiting", "title": "Waiting for the next round",
                 "message": "The next round is being prepared; this page updates by itself when it is ready."}
     pending = [q for q in mine if q.vote is None]
+    if not pending and study.state == "validating":
+        # Validation is the last round: a participant who has answered all of it has nothing
+        # left, so a recruited one gets the code now instead of waiting for the slowest.
+        return _done(study, "Your part of this study is done.")
     if not pending:
         return {"status": "waiting", "title": "Waiting for the next round",
                 "message": "Thank you! Waiting for the others to finish this round."}
@@ -538,10 +549,7 @@ def status(session: Session, study: Study) -> dict:
     }
 
 
-def validation_result(session: Session, study: Study) -> dict | None:
-    qs = session.scalars(select(Query).where(Query.study_id == study.id, Query.kind == VALIDATION)).all()
-    if not qs:
-        return None
+def _k_of_n(qs: list[Query]) -> dict:
     # k of n counts decisive votes; an "about equal" is neither a win nor a loss of w_best.
     ties = sum(is_tie(q) for q in qs)
     voted = [q for q in qs if q.vote is not None and not is_tie(q)]
@@ -551,6 +559,21 @@ def validation_result(session: Session, study: Study) -> dict | None:
         return {"k": 0, "n": 0, "ties": ties, "total": len(qs), "ci95": None}
     ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
     return {"k": k, "n": n, "ties": ties, "total": len(qs), "rate": k / n, "ci95": [float(ci.low), float(ci.high)]}
+
+
+def validation_result(session: Session, study: Study) -> dict | None:
+    """w_best's validation over every participant's judgements; with someone excluded now, also
+    ``included``: the same figures over the included participants' judgements only (what a
+    reviewer asks of a study that excluded an inattentive participant)."""
+    qs = session.scalars(select(Query).where(Query.study_id == study.id, Query.kind == VALIDATION)).all()
+    if not qs:
+        return None
+    out = _k_of_n(qs)
+    excluded = excluded_ids(session, study.id)
+    if excluded:
+        out["included"] = {**_k_of_n([q for q in qs if q.participant_id not in excluded]),
+                           "excluded": sorted(p.name for p in study.participants if p.id in excluded)}
+    return out
 
 
 def load_optimizer(session: Session, study: Study, iteration: int | None = None):

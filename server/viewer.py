@@ -37,6 +37,7 @@ callback here takes the session lock and logs its own failures.
 """
 from __future__ import annotations
 
+import html
 import threading
 import time
 from collections import OrderedDict
@@ -66,6 +67,13 @@ if TYPE_CHECKING:  # viser is imported lazily: the API runs without the viewer t
 
     from server.db import Database
 
+
+def _link_out_of_frame(message: str, url: str) -> str:
+    """The markdown link back to the recruitment site as an anchor that opens in the whole tab:
+    the viewer is an iframe, a markdown link would load the platform inside it, and platforms
+    refuse to be framed (X-Frame-Options), leaving an error where the way back should be."""
+    anchor = f'<a href="{html.escape(url, quote=True)}" target="_top">{svc.RETURN_LINK_TEXT}</a>'
+    return message.replace(f"[{svc.RETURN_LINK_TEXT}]({url})", anchor, 1)
 
 
 class StudyViewer(SceneMixin, PlaybackMixin, VoteMixin):
@@ -238,6 +246,8 @@ class StudyViewer(SceneMixin, PlaybackMixin, VoteMixin):
                 sess.gui["status"].content = f"### {nxt['title']}" + self._saved_line(sess)
                 # The heading says the title already ("Done, thank you!" read twice).
                 message = nxt["message"].removeprefix(nxt["title"]).lstrip() or nxt["message"]
+                if back := nxt.get("completion_redirect"):
+                    message = _link_out_of_frame(message, back)
                 self._set_visible(sess, False, message + ("" if done else "\n\nYou can keep this page open."))
                 # A page opened before any pair (or after the last) shows the study's layout,
                 # both sides empty, rather than a blank canvas; after a pair its scene stays.

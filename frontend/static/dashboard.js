@@ -385,6 +385,12 @@
     } else val.appendChild(C.proportion(v && v.n ? {k: v.k, n: v.n, lo: v.ci95[0], hi: v.ci95[1]} : {k: 0, n: 0}));
     if (v) val.appendChild(Object.assign(document.createElement("p"), {className: "small muted",
       textContent: `${v.n} of ${v.total} validation judgements in`}));
+    if (v && v.included) {  // someone is excluded: the same figure over the others' judgements
+      const inc = v.included;
+      val.appendChild(Object.assign(document.createElement("p"), {className: "small", id: "validation-included",
+        textContent: `Without ${inc.excluded.join(", ")} (excluded): w_best preferred in ${inc.k} of ${inc.n}` +
+          (inc.n ? ` (95% CI ${Math.round(inc.ci95[0] * 100)}–${Math.round(inc.ci95[1] * 100)} %)` : "")}));
+    }
 
     const grid = $("charts-params"); grid.innerHTML = "";
     const isBest = (w) => best && w.every((x, i) => Math.abs(x - best[i]) < 1e-9);

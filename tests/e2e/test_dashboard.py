@@ -280,7 +280,7 @@ def test_a_flagged_participant_is_excluded_and_included_from_the_dashboard(brows
     srv = ViewerServer(tmp_path).start()
     try:
         made = create_study(srv.url, ["ann", "bob"], iterations=1, pairs_per_participant=2,
-                            validation_per_participant=0, attention_rate=0.5, attention_fail_share=0.0,
+                            validation_per_participant=1, attention_rate=0.5, attention_fail_share=0.0,
                             controller="scripted", watch_to_vote=False, auto_advance=True,
                             optimizer=E2E_OPTIMIZER)
         sid = made["id"]
@@ -322,6 +322,15 @@ def test_a_flagged_participant_is_excluded_and_included_from_the_dashboard(brows
         got = httpx.get(f"{srv.url}/api/studies/{sid}/exclusions", headers=admin_headers(), timeout=30).json()
         assert got["excluded"] == ["bob"] and got["log"][0]["reason"] == "failed both attention checks"
         page.screenshot(path=str(artifacts / "dashboard-8-excluded.png"), full_page=True)
+
+        # The validation, with bob excluded: the figure over ann's judgements is shown beside all.
+        httpx.post(f"{srv.url}/api/studies/{sid}/validation", headers=admin_headers(), timeout=30).raise_for_status()
+        wait_for(srv.url, sid, lambda s: s["state"] == "validating" and s["job"]["status"] == "done")
+        assert _vote_round(srv.url, ann, lambda n: "A") == 1 and _vote_round(srv.url, bob, lambda n: "B") == 1
+        wait_for(srv.url, sid, lambda s: s["state"] == "done")
+        page.reload()
+        expect(page.locator("#validation-included")).to_contain_text(
+            re.compile(r"^Without bob \(excluded\): w_best preferred in [01] of 1 "), timeout=30_000)
 
         row_ann.get_by_role("button", name="Exclude").click()  # nobody would be left to train on
         expect(page.locator("#excl-error")).to_contain_text("ann: excluding this participant would leave no votes")

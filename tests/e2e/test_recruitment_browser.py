@@ -168,6 +168,15 @@ def test_recruitment_link_slots_full_study_and_completion_code(browser, e2e_serv
 
     texts = _texts(page_a)
     assert code in texts
+    # The way back opens in the whole tab, not inside the viewer's frame (platforms refuse to be
+    # framed: X-Frame-Options). The platform is stood in for, the machine being offline.
+    assert link.get_attribute("target") == "_top"
+    ctx_a.route(REDIRECT.split("?")[0] + "*", lambda route: route.fulfill(
+        status=200, body="<h1>back at the platform</h1>", content_type="text/html",
+        headers={"X-Frame-Options": "DENY"}))
+    link.click()
+    page_a.wait_for_url(REDIRECT, timeout=30_000)
+    expect(page_a.get_by_role("heading", name="back at the platform")).to_be_visible()
     ctx_a.close()
     assert [m for m in missing if "/join/" not in m] == []  # the refusals' pages themselves are 4xx
     time.sleep(0.5)  # the access log's last lines written

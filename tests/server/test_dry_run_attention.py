@@ -71,8 +71,13 @@ def test_dry_run_flags_the_inattentive_bot(tmp_path, monkeypatch):
     assert [p["excluded"] for p in rel_out["participants"]] == [False] * 4 + [True]
     assert sum_out["preferences_fitted"] == 24 and sum_in["preferences_fitted"] == 30
     v_in, v_out = sum_in["validation"], sum_out["validation"]
+    assert "included" not in v_in, "nobody excluded: one figure"
+    inc = v_out["included"]
+    assert inc["excluded"] == ["p4"] and inc["total"] == 16 and v_out["total"] == 20  # 4 per participant
+    assert inc["n"] <= v_out["n"] <= inc["n"] + 4 and inc["k"] <= v_out["k"] <= inc["k"] + 4
     careful = lambda rel: [p["attention"]["passed"] for p in rel["participants"]]  # noqa: E731
     print(f"\nDRY RUN with the inattentive bot: validation {v_in['k']}/{v_in['n']}; "
           f"checks passed {careful(rel_in)} of 6; alpha {rel_in['agreement']['alpha']}")
-    print(f"DRY RUN it excluded once flagged: validation {v_out['k']}/{v_out['n']}; "
+    print(f"DRY RUN it excluded once flagged: validation {v_out['k']}/{v_out['n']}, "
+          f"without p4 {inc['k']}/{inc['n']}; "
           f"checks passed {careful(rel_out)} of 6")

@@ -101,3 +101,35 @@ def test_the_external_id_is_stored_hashed(tmp_path):
         with client.app.state.db.session() as s:
             hashes = [p.external_id_hash for p in s.scalars(select(Participant))]
         assert hashes[0] is not None and "abc123" not in hashes[0] and hashes[1] is None
+
+
+def test_the_code_comes_with_ones_own_last_validation_vote(tmp_path):
+    """Validation is the last round, so a participant who has answered all of theirs is done,
+    code included, while another participant still judges (a recruited one need not wait)."""
+    admin = bearer(ADMIN)
+    with app_client(tmp_path) as client:
+        created = client.post("/api/studies", json={**STUDY, "validation_per_participant": 2}, headers=admin).json()
+        sid, code = created["id"], created["settings"]["completion_code"]
+        path = created["join_url"][created["join_url"].index("/join/"):]
+        toks = [_join(client, f"{path}?pid={pid}").headers["location"].removeprefix("/p/") for pid in ("e1", "e2")]
+        worker = Worker(client.app.state.db, Renderer("scripted"))
+        assert worker.run_one()
+
+        def answer(tok):
+            while (nxt := client.get("/api/me/next", headers=bearer(tok)).json())["status"] == "pair":
+                client.post("/api/me/votes", headers=bearer(tok), json={
+                    "query_id": nxt["query_id"], "choice": "B", "request_id": f"v{nxt['query_id']}"}).raise_for_status()
+            return nxt
+
+        assert answer(toks[0])["status"] == "waiting", "an optimisation round is not the end"
+        answer(toks[1])
+        assert worker.run_one()
+        client.post(f"/api/studies/{sid}/validation", headers=admin).raise_for_status()
+        assert worker.run_one()
+        first = answer(toks[0])
+        assert first["status"] == "done" and first["completion_code"] == code, first
+        assert "Your part" in first["message"] and f"**{code}**" in first["message"]
+        assert client.get(f"/api/studies/{sid}", headers=admin).json()["state"] == "validating"
+        assert client.get("/api/me/next", headers=bearer(toks[1])).json()["status"] == "pair", "the other still judges"
+        assert answer(toks[1])["status"] == "done"
+        assert client.get(f"/api/studies/{sid}", headers=admin).json()["state"] == "done"
