@@ -53,13 +53,14 @@ class Server:
 
     def __init__(self, data_dir: Path, controller: str, http: str = "auto", loop: str = "auto",
                  viser_port: int | None = None, worker_poll_s: float = 0.1, gc_freeze: bool | None = None,
-                 worker: str = "thread", vote_batch: int | None = None):
+                 worker: str = "thread", vote_batch: int | None = None, nice: int | None = None):
         port = _free_port()
         env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
                "PREFNAV_CONTROLLER": controller, "PREFNAV_WORKER_POLL_S": str(worker_poll_s),
                "PREFNAV_VISER_PORT": str(viser_port or _free_port()),
                **({} if gc_freeze is None else {"PREFNAV_GC_FREEZE": str(gc_freeze).lower()}),
-               **({} if vote_batch is None else {"PREFNAV_VOTE_BATCH_MAX": str(vote_batch)})}
+               **({} if vote_batch is None else {"PREFNAV_VOTE_BATCH_MAX": str(vote_batch)}),
+               **({} if nice is None else {"PREFNAV_WORKER_NICE": str(nice)})}
         self.procs = [subprocess.Popen(
             [sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--port", str(port),
              "--log-level", "warning", "--http", http, "--loop", loop],
@@ -245,9 +246,10 @@ def main() -> None:
     ap.add_argument("--latency-repeats", type=int, default=3, help="vote-latency runs per load (median of each figure)")
     ap.add_argument("--think", type=float, default=2.0, help="longest pause between a participant's votes (paced load)")
     ap.add_argument("--configs", default="thread:1,process:64",
-                    help="servers to measure in turn, WORKER:BATCH each: the worker as a `thread` of the server or "
-                         "its own `process` (prefnav worker), and the most votes per transaction (1: one commit per "
-                         "vote). Default: issue 30's design before (thread:1) and after (process:64)")
+                    help="servers to measure in turn, WORKER:BATCH[:NICE] each: the worker as a `thread` of the server or "
+                         "its own `process` (prefnav worker), the most votes per transaction (1: one commit per "
+                         "vote), and a process worker's niceness (PREFNAV_WORKER_NICE; default 10). Default: issue 30's "
+                         "design before (thread:1) and after (process:64)")
     ap.add_argument("--idle-worker", action="store_true", help="measure the votes without the busy study (no turnaround)")
     ap.add_argument("--skip-turnaround", action="store_true")
     ap.add_argument("--skip-latency", action="store_true", help="measure only the iteration turnaround")
@@ -259,10 +261,13 @@ def main() -> None:
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be at least 1")
     try:
-        configs = [(w, int(b)) for w, b in (c.split(":") for c in args.configs.split(","))]
-        assert all(w in ("thread", "process") and b >= 1 for w, b in configs)
+        configs = [(w, int(b), int(rest[0]) if rest else None)
+                   for w, b, *rest in (c.split(":") for c in args.configs.split(","))]
+        assert all(w in ("thread", "process") and b >= 1 and (n is None or (w == "process" and 0 <= n <= 19))
+                   for w, b, n in configs)
     except (ValueError, AssertionError):
-        ap.error(f"--configs {args.configs!r}: expected WORKER:BATCH items such as thread:1,process:64")
+        ap.error(f"--configs {args.configs!r}: expected WORKER:BATCH[:NICE] items such as thread:1,process:64,process:64:0 "
+                 "(NICE 0-19, process workers only)")
     if args.skip_latency and (args.skip_turnaround or args.idle_worker):
         ap.error("--skip-latency with --skip-turnaround or --idle-worker leaves nothing to measure")
     from policies.policy import DEFAULT_CHECKPOINT
@@ -273,11 +278,12 @@ def main() -> None:
     # 50 threads and be counted as server latency; a browser has none of that.
     gc.collect()
     gc.freeze()
-    for mode, batch in configs:
+    for mode, batch, nice in configs:
         with tempfile.TemporaryDirectory() as tmp:
-            server = Server(Path(tmp), controller, args.http, args.loop, worker=mode, vote_batch=batch)
+            server = Server(Path(tmp), controller, args.http, args.loop, worker=mode, vote_batch=batch, nice=nice)
             try:
-                out += [{**o, "worker": mode, "vote_batch_max": batch}
+                niceness = {} if mode == "thread" else {"worker_nice": 10 if nice is None else nice}
+                out += [{**o, "worker": mode, "vote_batch_max": batch, **niceness}
                         for o in measure(server.url, controller, args, busy=not args.idle_worker)]
             finally:
                 server.stop()

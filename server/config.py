@@ -96,6 +96,10 @@ class Settings(BaseSettings):
         "process", description="How `prefnav serve` runs its worker: `process`, a `prefnav worker` beside the server "
                                "(rendering and training then never hold the server's interpreter while votes wait), "
                                "or `thread`, inside the server process.")
+    worker_nice: int = Field(
+        10, ge=0, le=19, description="The niceness a `prefnav worker` process takes at its start (Unix): rendering and "
+                                     "training yield the cores to the server whenever a vote or a page needs them; 0 keeps "
+                                     "the worker's priority equal to the server's.")
     max_body_bytes: int = Field(
         262_144, ge=1024, description="The largest request body taken, in bytes; a larger one is answered 413 "
                                       "before it is read (the largest valid body, a study of 100 participants, is ~15 kB).")

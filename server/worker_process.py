@@ -76,6 +76,7 @@ def run(settings: Settings, stop: threading.Event | None = None) -> None:
     (every job stores its results in one final transaction, so a half-run attempt leaves nothing).
     It waits up to ``PREFNAV_DB_WAIT_S`` for the database, then as long again for its schema.
     """
+    _lower_priority(settings.worker_nice)
     wait_for_database(settings.url, settings.db_wait_s)
     wait_for_schema(settings.url, settings.db_wait_s)
     db = Database(settings.url)
@@ -97,6 +98,17 @@ def run(settings: Settings, stop: threading.Event | None = None) -> None:
         worker._loop()
     finally:
         db.dispose()
+
+
+def _lower_priority(niceness: int) -> None:
+    """Take ``niceness`` (relative to the process's own): on a small machine rendering and
+    training would otherwise share the cores evenly with the server, and a vote that arrives then
+    waits for its time slice (issue 30, item 7)."""
+    if niceness and hasattr(os, "nice"):
+        try:
+            os.nice(niceness)
+        except OSError as exc:  # a container without the right: run at the same priority, say so
+            log.warning("could not lower the worker's priority by %d: %s", niceness, exc)
 
 
 def _die_with_parent() -> None:

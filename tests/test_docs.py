@@ -84,3 +84,19 @@ def test_link_checker_sees_broken_links(tmp_path):
     assert links(page) == ["missing.md", "#title-here", "#nope"]
     assert anchors(page) == {"title-here"}
     assert slug("`prefnav sim show` and more: (x)") == "prefnav-sim-show-and-more-x"
+
+
+def test_the_readmes_deployment_defaults_are_the_servers():
+    """Issue 30: the README names what a deployment sets and its defaults; they must be true."""
+    import re
+
+    from server.config import Settings
+
+    readme = (ROOT / "README.md").read_text()
+    paragraph = readme[readme.index("A deployment sets"):readme.index("All settings: [docs/operations.md]")]
+    named = dict(re.findall(r"`PREFNAV_([A-Z_]+)=([^`]+)`", paragraph))
+    assert {"MAX_BODY_BYTES", "REQUEST_TIMEOUT_S", "KEEP_ALIVE_S", "MAX_CONNECTIONS"} <= named.keys(), named
+    fields = Settings.model_fields
+    for name, value in named.items():
+        default = fields[name.lower()].default
+        assert float(value) == float(default), f"README says PREFNAV_{name}={value}; server/config.py's default is {default}"
