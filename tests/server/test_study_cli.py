@@ -148,3 +148,107 @@ def test_create_takes_the_reliability_and_recruitment_settings(cli):
         assert code == 2 and option in out, (args, out)
     code, out = cli("status")
     assert "study 2" not in out, out
+
+
+def _wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """The 95% Wilson score interval of k of n, written out (no continuity correction)."""
+    p, zz = k / n, z * z
+    centre = (p + zz / (2 * n)) / (1 + zz / n)
+    half = z / (1 + zz / n) * (p * (1 - p) / n + zz / (4 * n * n)) ** 0.5
+    return centre - half, centre + half
+
+
+def _k_of_n_words(k: int, n: int, ties: int, total: int) -> str:
+    lo, hi = _wilson(k, n)
+    return (f"w_best preferred in {k} of {n} ({k / n:.0%}, 95% CI {lo:.0%}-{hi:.0%}); "
+            f"{ties} about equal; {total} pairs")
+
+
+def test_status_prints_the_validation_with_and_without_the_excluded_participant(cli):
+    """Issue 31: ``study status ID`` gives w_best's validation over everyone and, once someone is
+    excluded, over the included participants only; both checked against the stored votes."""
+    from sqlalchemy import select
+
+    from server import services as svc
+    from server.models import Participant, Query
+
+    assert cli("status")[0] == 0  # migrates the fresh database
+    db = Database(cli.url)
+    # What each participant answers on their validation pairs, in order: w_best (w1), the random
+    # w (w2), or about equal. cy mostly votes against w_best, so the two figures differ.
+    plan = {"ann": ["w1", "w1", "w1", "w1"], "bob": ["w1", "w2", "equal", "w1"], "cy": ["w2", "w2", "w2", "w1"]}
+
+    def answer(tokens, pick):
+        for name, tok in tokens:
+            answered = 0
+            while True:
+                with db.session() as s:
+                    p = svc.participant_by_token(s, tok)
+                    nxt = svc.next_for(s, p)
+                    if nxt["status"] != "pair":
+                        break
+                    q = nxt["query"]
+                    qid, choice = q.id, pick(name, answered, q)
+                    svc.mark_shown(s, qid)
+                with db.session() as s:
+                    svc.cast_vote(s, svc.participant_by_token(s, tok), qid, choice, f"r{qid}")
+                answered += 1
+
+    def side(q, what: str) -> str:  # the side that shows w1 or w2
+        return "equal" if what == "equal" else ("A" if q.first_is_a == (what == "w1") else "B")
+
+    try:
+        with db.session() as s:
+            study, tokens = svc.create_study(
+                s, "validated", list(plan), agents=2, steps=10, iterations=1, pairs_per_participant=1,
+                validation_per_participant=4, controller="scripted", allow_equal=True,
+                optimizer={"n_update": 20, "n_sample": 50, "n_forward": 4})
+            sid = study.id
+        worker = Worker(db, Renderer("scripted"), attempts=1)
+        assert worker.run_one()  # renders iteration 1
+        with db.session() as s:
+            svc.start_iteration(s, sid)
+        answer(tokens, lambda name, i, q: "A")
+        assert worker.run_one()  # trains: w_best
+        with db.session() as s:
+            svc.start_validation(s, sid)
+        assert worker.run_one()  # renders the validation pairs
+        answer(tokens, lambda name, i, q: side(q, plan[name][i]))
+
+        # The figures from the stored votes: in a validation query w1 is w_best, so a decisive
+        # vote is a win when the side it chose showed w1.
+        with db.read_session() as r:
+            names = {p.id: p.name for p in r.scalars(select(Participant).where(Participant.study_id == sid))}
+            qs = r.scalars(select(Query).where(Query.study_id == sid, Query.kind == "validation")).all()
+            votes = [(names[q.participant_id], q.vote.choice, q.first_is_a) for q in qs]
+            assert svc.get_study(r, sid).state == "done"
+    finally:
+        db.dispose()
+    assert len(votes) == 12 and all(c is not None for _, c, _ in votes)
+
+    def figures(who):
+        mine = [(c, a) for n, c, a in votes if n in who]
+        decisive = [(c, a) for c, a in mine if c != "equal"]
+        return (sum((c == "A") == a for c, a in decisive), len(decisive), len(mine) - len(decisive), len(mine))
+
+    everyone, careful = figures({"ann", "bob", "cy"}), figures({"ann", "bob"})
+    assert everyone == (7, 11, 1, 12) and careful == (6, 7, 1, 8)  # as planned, whatever the sides
+    line = f"validation: {_k_of_n_words(*everyone)}"
+
+    code, out = cli("status", str(sid))
+    assert code == 0 and "'validated': done, iteration 1 of 1, next: none" in out, out
+    assert out.count(line) == 1, out
+    assert "validation without" not in out, "nobody excluded: one validation figure"
+
+    code, out = cli("exclude", str(sid), "cy", "--reason", "voted against the clean run")
+    assert code == 0, out
+    code, out = cli("status", str(sid))
+    assert code == 0 and out.count(line) == 1, out
+    assert out.count("validation without") == 1, out
+    assert f"validation without cy (excluded): {_k_of_n_words(*careful)}" in out, out
+    assert "cy: " in out and "EXCLUDED from training" in out
+
+    # included again: the latest change counts, and the second line goes
+    assert cli("include", str(sid), "cy")[0] == 0
+    code, out = cli("status", str(sid))
+    assert code == 0 and out.count(line) == 1 and "validation without" not in out, out
