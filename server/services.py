@@ -12,7 +12,10 @@ iteration 1 right after creation, iteration k+1 during training k). Any other mo
 """
 from __future__ import annotations
 
+import hashlib
 import secrets
+import threading
+from collections import OrderedDict
 from datetime import datetime
 
 import numpy as np
@@ -576,22 +579,26 @@ def validation_result(session: Session, study: Study) -> dict | None:
     return out
 
 
-def load_optimizer(session: Session, study: Study, iteration: int | None = None):
-    """The Algorithm 2 driver as stored after ``iteration`` (default: the latest)."""
+def decode_optimizer(blob: bytes):
+    """An :class:`OptimizerState` row's bytes as the Algorithm 2 driver."""
     import io
 
     import torch
 
     from preference import PreferenceOptimizer
 
+    return PreferenceOptimizer.from_state_dict(torch.load(io.BytesIO(blob), map_location="cpu", weights_only=False))
+
+
+def load_optimizer(session: Session, study: Study, iteration: int | None = None):
+    """The Algorithm 2 driver as stored after ``iteration`` (default: the latest)."""
     stmt = select(OptimizerState).where(OptimizerState.study_id == study.id)
     if iteration is not None:
         stmt = stmt.where(OptimizerState.iteration == iteration)
     row = session.scalars(stmt.order_by(OptimizerState.iteration.desc())).first()
     if row is None:
         return None, None
-    state = torch.load(io.BytesIO(row.state), map_location="cpu", weights_only=False)
-    return PreferenceOptimizer.from_state_dict(state), row
+    return decode_optimizer(row.state), row
 
 
 def summary(session: Session, study: Study) -> dict:
@@ -700,12 +707,54 @@ def _unit_value(q: Query) -> str:
     return "first" if tuple(np.round(win, 9)) == _unit_key(q)[1] else "second"
 
 
+#: Optimizer states by the digest of their stored bytes: the reliability figures (polled by the
+#: dashboard) read one per iteration, and unpickling a net costs far more than reading its bytes.
+_STATES: OrderedDict = OrderedDict()
+_STATES_MAX = 64
+_STATES_LOCK = threading.Lock()  # request threads share the cache and its nets
+
+
+def _optimizer_at(session: Session, study: Study, iteration: int):
+    """The Algorithm 2 driver as stored after ``iteration``, or None."""
+    blob = session.scalar(select(OptimizerState.state).where(OptimizerState.study_id == study.id,
+                                                             OptimizerState.iteration == iteration))
+    if blob is None:
+        return None
+    key = hashlib.sha256(blob).digest()
+    if key not in _STATES:
+        _STATES[key] = decode_optimizer(blob)
+        while len(_STATES) > _STATES_MAX:
+            _STATES.popitem(last=False)
+    _STATES.move_to_end(key)
+    return _STATES[key]
+
+
+def held_out_agreement(session: Session, study: Study, scored: list[Query]) -> dict[int, bool]:
+    """For each decisive vote on an optimiser's pair of iteration k: does the net trained on the
+    votes before it (iteration k-1's stored state, which never saw this vote) give the chosen w
+    the higher mu? Iteration 1's votes have no such net (it is untrained then) and are left out."""
+    by_iteration: dict[int, list[Query]] = {}
+    for q in scored:
+        by_iteration.setdefault(q.iteration, []).append(q)
+    agrees: dict[int, bool] = {}
+    with _STATES_LOCK:
+        for k, group in sorted(by_iteration.items()):
+            opt = _optimizer_at(session, study, k - 1) if k >= 2 else None
+            if opt is None:
+                continue
+            wl = [_winner_loser(q) for q in group]
+            mu_w, _ = opt.mean_std(np.array([w for w, _ in wl]))
+            mu_l, _ = opt.mean_std(np.array([lo for _, lo in wl]))
+            agrees.update({q.id: bool(a > b) for q, a, b in zip(group, mu_w, mu_l)})
+    return agrees
+
+
 def reliability(session: Session, study: Study, model: bool = True) -> dict:
     """Reliability figures (``GET /api/studies/{id}/reliability``, the export, ``study status``).
 
-    Per participant: self-consistency on their repeats; agreement of the current model (the
-    latest trained utility net) with their own decisive votes on the optimiser's pairs (the
-    share where mu of the chosen w is higher; in-sample: the net was fitted on them); the median
+    Per participant: self-consistency on their repeats; held-out agreement of the model with
+    their own decisive votes on the optimiser's pairs (:func:`held_out_agreement`: each vote
+    against the net trained before it, the share where mu of the chosen w is higher); the median
     seconds from a pair's first showing to its vote. Per study: agreement between participants
     on pairs answered by more than one (each participant's first answer), Krippendorff's alpha
     for nominal data with a 95% bootstrap interval (:mod:`server.reliability`)."""
@@ -714,17 +763,9 @@ def reliability(session: Session, study: Study, model: bool = True) -> dict:
 
     qs = session.scalars(select(Query).options(selectinload(Query.vote))
                          .where(Query.study_id == study.id).order_by(Query.id)).all()
-    opt = load_optimizer(session, study)[0] if model else None
-    if opt is not None and opt.iteration == 0:
-        opt = None  # not trained yet: its mu is a prior draw
     scored = [q for q in qs if q.kind == OPTIMIZE and q.role is None and q.vote is not None and not is_tie(q)]
     out_ids = excluded_ids(session, study.id)
-    agrees = {}
-    if opt is not None and scored:
-        wl = [_winner_loser(q) for q in scored]
-        mu_w, _ = opt.mean_std(np.array([w for w, _ in wl]))
-        mu_l, _ = opt.mean_std(np.array([lo for _, lo in wl]))
-        agrees = {q.id: bool(a > b) for q, a, b in zip(scored, mu_w, mu_l)}
+    agrees = held_out_agreement(session, study, scored) if model else {}
     out = []
     for p in study.participants:
         mine = [q for q in qs if q.participant_id == p.id]

@@ -123,7 +123,26 @@ def test_reliability_figures_over_http(tmp_path, monkeypatch):
         assert ag["statistic"] == "Krippendorff's alpha (nominal)" and ag["units"] == 2, ag
         assert ag["alpha"] in (1.0, None)  # None only if every answer was the same value
         for p in rel["participants"]:
-            assert p["model_agreement"]["of"] == 4 and p["median_judge_s"] is not None and p["median_judge_s"] >= 0
+            assert p["median_judge_s"] is not None and p["median_judge_s"] >= 0
+        # Held out: only round 2's votes (2 each), each against the net trained on round 1 alone.
+        import numpy as np
+        from sqlalchemy import select
+
+        from server import services as svc
+        from server.models import Query, Study
+        with client.app.state.db.read_session() as s:
+            study = s.get(Study, sid)
+            net, _ = svc.load_optimizer(s, study, 1)
+            by_hand = {}
+            for q in s.scalars(select(Query).where(Query.study_id == sid, Query.kind == "optimize",
+                                                   Query.role.is_(None))):
+                if q.iteration == 2 and q.vote is not None:
+                    win, lose = svc._winner_loser(q)
+                    mu, _ = net.mean_std(np.array([win, lose]))
+                    by_hand.setdefault(q.participant.name, []).append(bool(mu[0] > mu[1]))
+        for p in rel["participants"]:
+            assert p["model_agreement"]["of"] == 2 == len(by_hand[p["name"]]), p
+            assert p["model_agreement"]["same"] == sum(by_hand[p["name"]]), (p, by_hand)
         assert client.get(f"/api/studies/{sid}/export", headers=admin).json()["reliability"]["agreement"] == ag
     monkeypatch.chdir(tmp_path)
     out = CliRunner().invoke(cli_app, ["study", "status", str(sid)],
