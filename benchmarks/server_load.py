@@ -248,7 +248,7 @@ def main() -> None:
     ap.add_argument("--configs", default="thread:1,process:64",
                     help="servers to measure in turn, WORKER:BATCH[:NICE] each: the worker as a `thread` of the server or "
                          "its own `process` (prefnav worker), the most votes per transaction (1: one commit per "
-                         "vote), and a process worker's niceness (PREFNAV_WORKER_NICE; default 10). Default: issue 30's "
+                         "vote), and a process worker's niceness (PREFNAV_WORKER_NICE; default 0). Default: issue 30's "
                          "design before (thread:1) and after (process:64)")
     ap.add_argument("--idle-worker", action="store_true", help="measure the votes without the busy study (no turnaround)")
     ap.add_argument("--skip-turnaround", action="store_true")
@@ -282,7 +282,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             server = Server(Path(tmp), controller, args.http, args.loop, worker=mode, vote_batch=batch, nice=nice)
             try:
-                niceness = {} if mode == "thread" else {"worker_nice": 10 if nice is None else nice}
+                niceness = {} if mode == "thread" else {"worker_nice": 0 if nice is None else nice}
                 out += [{**o, "worker": mode, "vote_batch_max": batch, **niceness}
                         for o in measure(server.url, controller, args, busy=not args.idle_worker)]
             finally:

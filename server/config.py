@@ -97,9 +97,10 @@ class Settings(BaseSettings):
                                "(rendering and training then never hold the server's interpreter while votes wait), "
                                "or `thread`, inside the server process.")
     worker_nice: int = Field(
-        10, ge=0, le=19, description="The niceness a `prefnav worker` process takes at its start (Unix): rendering and "
-                                     "training yield the cores to the server whenever a vote or a page needs them; 0 keeps "
-                                     "the worker's priority equal to the server's.")
+        0, ge=0, le=19, description="The niceness a `prefnav worker` process takes at its start (Unix). Measured on 2 "
+                                    "cores (benchmarks/server_load.py): 10 did not make votes faster and made the "
+                                    "turnaround 1.7 times longer, so it is 0; raise it where the worker must yield to "
+                                    "other work on the machine.")
     max_body_bytes: int = Field(
         262_144, ge=1024, description="The largest request body taken, in bytes; a larger one is answered 413 "
                                       "before it is read (the largest valid body, a study of 100 participants, is ~15 kB).")

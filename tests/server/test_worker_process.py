@@ -60,13 +60,12 @@ class Serve(ServerProcess):
 
 
 def test_serve_keeps_its_worker_in_a_process_of_its_own(tmp_path):
-    srv = Serve(tmp_path, FAST).start()
+    srv = Serve(tmp_path, {**FAST, "PREFNAV_WORKER_NICE": "5"}).start()
     try:
         first = until(lambda: worker_children(srv.proc.pid), 60, "a worker child of `prefnav serve`")
         assert len(first) == 1
-        # PREFNAV_WORKER_NICE (10): rendering yields the cores to the server's votes.
-        until(lambda: os.getpriority(os.PRIO_PROCESS, first[0]) == min(19, os.getpriority(os.PRIO_PROCESS, srv.proc.pid) + 10),
-              30, "the worker 10 nicer than its server")
+        until(lambda: os.getpriority(os.PRIO_PROCESS, first[0]) == min(19, os.getpriority(os.PRIO_PROCESS, srv.proc.pid) + 5),
+              30, "the worker 5 nicer than its server (PREFNAV_WORKER_NICE)")
         sid = create_study(srv.url, ["ann"])["id"]
         wait_for(srv.url, sid, lambda st: st["prepared"] >= 1, timeout=180)  # its first round rendered by the worker process
 
