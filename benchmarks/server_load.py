@@ -15,6 +15,10 @@ For each configuration (``--configs``) a real uvicorn server starts on a fresh S
    each the median over ``--latency-repeats`` fresh studies (one run's p99 is its 2nd-worst vote).
 ``--idle-worker`` measures the votes without the busy study (the reference of a quiet worker).
 
+Each vote's latency is also split: ``app_p50_ms`` / ``app_p99_ms`` are the app's own share
+(its ``Server-Timing`` header, :mod:`server.timing`); the rest is spent before the app has the
+request and after it answered (the connection, uvicorn's loop, this process's 50 threads).
+
 Prints one JSON object per measurement and writes them to benchmarks/results/server_load.jsonl.
 """
 from __future__ import annotations
@@ -110,6 +114,7 @@ def vote_latency(url: str, participants: int, pairs: int, think_s: float = 0.0) 
     created = r.json()
     wait(url, created["id"], lambda s: s["state"] == "collecting")
     lat: list[float] = []
+    app: list[float] = []  # the app's own share of each vote (Server-Timing)
     errors: list[str] = []
     lock = threading.Lock()
     barrier = threading.Barrier(participants)
@@ -135,8 +140,10 @@ def vote_latency(url: str, participants: int, pairs: int, think_s: float = 0.0) 
                 r = c.post("/api/me/votes", json={"query_id": nxt["query_id"], "choice": "A", "request_id": uuid.uuid4().hex})
                 dt = time.perf_counter() - t0
                 r.raise_for_status()
+                app_ms = float(r.headers["server-timing"].split("dur=")[1])  # server.timing
                 with lock:
                     lat.append(dt * 1000)
+                    app.append(app_ms)
 
     threads = [threading.Thread(target=run, args=(p["token"],)) for p in created["participants"]]
     for t in threads:
@@ -149,7 +156,8 @@ def vote_latency(url: str, participants: int, pairs: int, think_s: float = 0.0) 
     return {"benchmark": "vote_latency", "load": f"paced, pauses up to {think_s} s" if think_s else "burst",
             "participants": participants, "votes": len(a),
             "p50_ms": round(float(np.percentile(a, 50)), 2), "p99_ms": round(float(np.percentile(a, 99)), 2),
-            "max_ms": round(float(a.max()), 2)}
+            "max_ms": round(float(a.max()), 2),
+            "app_p50_ms": round(float(np.percentile(app, 50)), 2), "app_p99_ms": round(float(np.percentile(app, 99)), 2)}
 
 
 PAPER_STUDY = "5 participants x 2 pairs, 10 agents, 500 steps, paper Algorithm 2 hyperparameters"
@@ -221,7 +229,7 @@ def measure(url: str, controller: str, args, busy: bool) -> list[dict]:
     for think in () if args.skip_latency else (0.0, args.think):
         runs = [vote_latency(url, args.participants, args.pairs, think) for _ in range(args.latency_repeats)]
         out.append({**runs[0], "worker_busy": busy, "repeats": len(runs),
-                    **{k: round(float(np.median([r[k] for r in runs])), 2) for k in ("p50_ms", "p99_ms", "max_ms")},
+                    **{k: round(float(np.median([r[k] for r in runs])), 2) for k in ("p50_ms", "p99_ms", "max_ms", "app_p50_ms", "app_p99_ms")},
                     "p99_ms_each": [r["p99_ms"] for r in runs]})
         print(json.dumps(out[-1]), flush=True)
     if study is not None:

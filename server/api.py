@@ -23,6 +23,7 @@ from server.render import participant_view
 from server.schemas import (ErrorOut, ExclusionChange, MeOut, NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn,
                             VoteOut)
 from server.security import token_matches
+from server.vote_batch import VoteWriter
 from sim.trajectory import Trajectory
 
 bearer = HTTPBearer(auto_error=False, description="Admin token or a participant's token")
@@ -352,10 +353,10 @@ def _held(if_none_match: str | None, etag: str) -> bool:
     return etag in tags or "*" in tags
 
 
-def next_payload(session: Session, read: Session, participant: Participant,
+def next_payload(votes: VoteWriter, read: Session, participant: Participant,
                  if_none_match: str | None = None) -> dict | Response:
-    """The next pair, found and decoded in the ``read`` session; the write ``session`` only
-    stamps a pair's first showing, so the write lock is held for one UPDATE.
+    """The next pair, found and decoded in the ``read`` session; a pair's first showing is
+    stamped through the vote writer (one UPDATE, committed with the votes waiting then).
 
     A pair the client holds already (``If-None-Match`` names its ETag) is answered 304 without
     the ~0.5 MB payload, and without decoding its trajectories."""
@@ -370,8 +371,10 @@ def next_payload(session: Session, read: Session, participant: Participant,
                 **{k: nxt[k] for k in ("completion_code", "completion_redirect") if k in nxt}}
     q = nxt["query"]
     if q.shown_at is None:
-        svc.mark_shown(session, q.id)
-        session.commit()
+        try:
+            votes.stamp_shown(q.id)  # with the votes waiting, in one commit
+        except Exception:  # noqa: BLE001 - logged by the writer; the pair was not marked shown
+            raise HTTPException(503, "the pair could not be marked shown just now; ask for it again") from None
     etag = pair_etag(q)
     if _held(if_none_match, etag):
         return Response(status_code=304, headers={"ETag": etag, "Cache-Control": "private, no-cache"})
@@ -393,10 +396,10 @@ def me_info(me: ParticipantDep):
 @router.get("/me/next", response_model=NextOut, tags=["participant"], responses={
     304: {"description": "The pair named by If-None-Match is still the next one: the client has it."},
     **refusals(*PARTICIPANT_ONLY)})
-def me_next(request: Request, response: Response, session: SessionDep, read: ReadSessionDep, me: ParticipantDep):
+def me_next(request: Request, response: Response, read: ReadSessionDep, me: ParticipantDep):
     """The next pair (with an ``ETag``: send it back as ``If-None-Match`` to get 304 while the
     pair is unchanged), or a waiting / done status."""
-    out = next_payload(session, read, me, request.headers.get("if-none-match"))
+    out = next_payload(request.app.state.votes, read, me, request.headers.get("if-none-match"))
     if isinstance(out, dict) and "etag" in out:
         response.headers["ETag"] = out.pop("etag")
         # A shared cache must not keep a participant's pair; the browser asks each time.

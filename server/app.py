@@ -25,6 +25,7 @@ from server.pages import install_log_masking, mount_static
 from server.pages import router as pages_router
 from server.render import Renderer
 from server.services import ensure_admin_token
+from server.timing import ServerTiming
 from server.vote_batch import VoteWriter
 from server.worker import Worker
 
@@ -119,6 +120,7 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["Authorization", "Content-Type"])
+    app.add_middleware(ServerTiming)  # outermost: the app's whole share of each answer
 
     install_error_handlers(app)
 

@@ -27,10 +27,11 @@ MAX_BATCH = 64
 
 @dataclass
 class _Ballot:
-    participant: Participant
+    participant: Participant | None
     query_id: int
-    choice: str
-    request_id: str
+    choice: str | None
+    request_id: str | None
+    kind: str = "vote"  #: or "shown": stamp the pair's first showing (GET /api/me/next)
     done: threading.Event = field(default_factory=threading.Event)
     result: dict | None = None
     error: BaseException | None = None
@@ -38,8 +39,9 @@ class _Ballot:
 
 class VoteWriter:
     """``cast(participant, query_id, choice, request_id)`` blocks until the vote is committed (or
-    refused) and returns what ``POST /api/me/votes`` answers; ``on_commit`` runs after each
-    committed batch (the worker's wake-up)."""
+    refused) and returns what ``POST /api/me/votes`` answers; ``stamp_shown(query_id)`` blocks
+    until a pair's first showing is committed; ``on_commit`` runs after each committed batch (the
+    worker's wake-up)."""
 
     def __init__(self, db: Database, on_commit=lambda: None, max_batch: int = MAX_BATCH):
         self.db, self.on_commit, self.max_batch = db, on_commit, max_batch
@@ -49,7 +51,15 @@ class VoteWriter:
         self.batches = 0  #: committed transactions (tests read it)
 
     def cast(self, participant: Participant, query_id: int, choice: str, request_id: str) -> dict:
-        ballot = _Ballot(participant, query_id, choice, request_id)
+        return self._submit(_Ballot(participant, query_id, choice, request_id))
+
+    def stamp_shown(self, query_id: int) -> None:
+        """Record a pair's first showing, committed with the votes and stamps around it: 50
+        participants fetching their next pairs at once had queued 50 commits, each an fsync, in
+        front of every vote (``Server-Timing`` put ~95 % of a vote's latency inside the app)."""
+        self._submit(_Ballot(None, query_id, None, None, kind="shown"))
+
+    def _submit(self, ballot: _Ballot) -> dict | None:
         with self._starting:
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="prefnav-votes", daemon=True)
@@ -91,6 +101,10 @@ class VoteWriter:
                 for b in batch:
                     savepoint = s.begin_nested()
                     try:
+                        if b.kind == "shown":
+                            svc.mark_shown(s, b.query_id)
+                            savepoint.commit()
+                            continue
                         vote, replayed = svc.cast_vote(s, b.participant, b.query_id, b.choice, b.request_id)
                         savepoint.commit()
                         b.result = {"vote_id": vote.id, "query_id": vote.query_id, "choice": vote.choice,

@@ -15,6 +15,7 @@ from server import services as svc
 from server.api import next_payload
 from server.models import Trajectory as TrajRow
 from server.render import Renderer
+from server.vote_batch import VoteWriter
 from server.worker import Worker
 from tests.server.conftest import TINY_STUDY as TINY
 
@@ -42,8 +43,9 @@ def test_next_pair_sees_trajectories_committed_after_the_token_check(db):
         # The old snapshot still holds: the new rows are invisible to it...
         assert read.scalar(select(func.count()).select_from(TrajRow)) == 0
 
-        with db.session() as write:
-            payload = next_payload(write, read, me)
+        writer = VoteWriter(db)  # stamps the first showing, as the app's does
+        payload = next_payload(writer, read, me)
+        writer.close()
     # ...yet the pair comes back whole.
     assert payload["status"] == "pair"
     for side in ("A", "B"):

@@ -120,10 +120,23 @@ def test_fifty_votes_at_once_over_http_take_fewer_commits_than_votes(tmp_path):
         while httpx.get(f"{url}/api/studies/{sid}", headers={"Authorization": f"Bearer {ADMIN}"}).json()["state"] != "collecting":
             assert time.time() < deadline + 60, "round 1 not rendered"
             time.sleep(0.1)
-        pairs = {p["token"]: httpx.get(url + "/api/me/next", headers=bearer(p["token"])).json()["query_id"]
-                 for p in created["participants"]}
         commits = []
         event.listen(app.state.db.engine, "commit", lambda _c: commits.append(1))
+        # 50 first showings at once: each is stamped through the same writer, so they share commits too.
+        pairs, fetched = {}, threading.Barrier(50)
+
+        def fetch(tok):
+            fetched.wait()
+            pairs[tok] = httpx.get(url + "/api/me/next", headers=bearer(tok), timeout=60).json()["query_id"]
+
+        threads = [threading.Thread(target=fetch, args=(p["token"],)) for p in created["participants"]]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        stamps_committed = len(commits)
+        assert len(pairs) == 50 and len(set(pairs.values())) == 50
+        commits.clear()
         barrier, answers = threading.Barrier(50), []
 
         def vote(tok, qid):
@@ -148,3 +161,6 @@ def test_fifty_votes_at_once_over_http_take_fewer_commits_than_votes(tmp_path):
     # One per vote without group commit; with it, each transaction takes all the votes waiting.
     # (The worker's own commits, e.g. claiming the training job the last vote queued, are counted too.)
     assert votes_committed < 25, votes_committed
+    assert stamps_committed < 25, stamps_committed  # one per pair before
+    with app.state.db.read_session() as r:
+        assert r.scalar(select(func.count()).select_from(Query).where(Query.shown_at.is_not(None))) == 50

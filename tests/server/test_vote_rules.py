@@ -77,13 +77,15 @@ def test_a_pair_not_shown_yet_takes_no_vote(db, study):
     """Query ids are sequential: before, a participant could judge their later pairs unseen (the
     REST API took a vote on any open query of theirs). Pairs are shown, and judged, in turn."""
     from server.api import next_payload
+    from server.vote_batch import VoteWriter
 
     study_id, tok, qs = study
     start(db, study_id)
+    writer = VoteWriter(db)  # the first showing is stamped through it, as in the app
 
     def shown_next():
-        with db.read_session() as read, db.session() as write:
-            return next_payload(write, read, svc.participant_by_token(read, tok["ann"]))["query_id"]
+        with db.read_session() as read:
+            return next_payload(writer, read, svc.participant_by_token(read, tok["ann"]))["query_id"]
 
     for blind in qs["ann"]:
         with pytest.raises(svc.Conflict, match=rf"query {blind} has not been shown to you yet; GET /api/me/next"):
@@ -96,6 +98,7 @@ def test_a_pair_not_shown_yet_takes_no_vote(db, study):
     assert shown_next() == qs["ann"][1]
     assert vote(db, tok["ann"], qs["ann"][1], request_id="second", shown=False)[3] is False
     assert n_votes(db) == 2
+    writer.close()
 
 
 def test_replays_and_contradictions(db, study):

@@ -13,6 +13,7 @@ from server import services as svc
 from server.api import next_payload
 from server.models import OptimizerState, Query, Study
 from server.render import Renderer
+from server.vote_batch import VoteWriter
 from server.worker import Worker
 from tests.server.conftest import TINY_STUDY as TINY
 
@@ -27,13 +28,15 @@ def db(migrated_db):
         d.writes += 1
 
     event.listen(d.engine, "begin", count)
-    return d
+    d.votes = VoteWriter(d)  # stamps first showings, as the app's does
+    yield d
+    d.votes.close()
 
 
 def _next(db, token: str) -> dict:
-    with db.read_session() as read, db.session() as write:
+    with db.read_session() as read:
         me = svc.participant_by_token(read, token)
-        return next_payload(write, read, me)
+        return next_payload(db.votes, read, me)
 
 
 def _vote(db, token: str, query_id: int, request_id: str):
