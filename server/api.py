@@ -395,7 +395,8 @@ def me_info(me: ParticipantDep):
 
 @router.get("/me/next", response_model=NextOut, tags=["participant"], responses={
     304: {"description": "The pair named by If-None-Match is still the next one: the client has it."},
-    **refusals(*PARTICIPANT_ONLY)})
+    **refusals(*PARTICIPANT_ONLY, 503, s503="Too many open connections, or the pair's first showing could not be "
+                                             "stored just now: ask again.")})
 def me_next(request: Request, response: Response, read: ReadSessionDep, me: ParticipantDep):
     """The next pair (with an ``ETag``: send it back as ``If-None-Match`` to get 304 while the
     pair is unchanged), or a waiting / done status."""
