@@ -170,14 +170,12 @@ def run_bots(url: str, tokens: list[str], utility: str, *, study: int | None = N
         TimeoutError: not finished within ``timeout_s``.
     """
     import httpx
-    import numpy as np
 
     kinds = list(utility) if isinstance(utility, (list, tuple)) else [utility] * len(tokens)
     if any(k not in KINDS for k in kinds) or len(kinds) != len(tokens):
         raise ValueError(f"unknown utility in {utility!r}; one of {sorted(KINDS)}, one per token")
     if drive and (admin_token is None or study is None):
         raise ValueError("--drive needs --study and the admin token")
-    rng = np.random.default_rng(seed)
     stats = {"votes": 0, "A": 0, "B": 0, "rounds": 0}
     deadline = time.monotonic() + timeout_s
     admin = {"Authorization": f"Bearer {admin_token}"} if admin_token else {}
@@ -187,14 +185,20 @@ def run_bots(url: str, tokens: list[str], utility: str, *, study: int | None = N
         except httpx.TransportError as exc:
             raise BotsError(f"lost the server at {http.base_url} while checking the tokens ({exc})") from None
         try:
-            _vote_until_done(http, tokens, kinds, stats, rng, study=study, noise=noise, admin=admin, drive=drive,
+            _vote_until_done(http, tokens, kinds, stats, seed, study=study, noise=noise, admin=admin, drive=drive,
                              until=until, poll_s=poll_s, deadline=deadline, timeout_s=timeout_s, echo=echo)
         except httpx.TransportError as exc:
             raise BotsError(f"lost the server at {http.base_url} after {stats['votes']} votes ({exc})") from None
     return stats
 
 
-def _vote_until_done(http, tokens, kinds, stats, rng, *, study, noise, admin, drive, until, poll_s, deadline,
+def _pair_rng(seed: int, query_id: int):
+    import numpy as np
+
+    return np.random.default_rng([seed, query_id])
+
+
+def _vote_until_done(http, tokens, kinds, stats, seed, *, study, noise, admin, drive, until, poll_s, deadline,
                      timeout_s, echo) -> None:
     """The bots' loop: each pass, every bot with a pair votes; with ``drive`` an idle pass moves
     the study on. Counts go into ``stats``."""
@@ -209,7 +213,10 @@ def _vote_until_done(http, tokens, kinds, stats, rng, *, study, noise, admin, dr
                 continue
             if body["status"] != "pair":
                 continue
-            choice = choose(body, kind, noise, rng)
+            # Each pair's judgement from its own stream (the seed and the query id): a dry run
+            # driven a round at a time (--until round, once per round) got the same draws each
+            # round from one stream started afresh, so a coin-flipping bot repeated its flips.
+            choice = choose(body, kind, noise, _pair_rng(seed, body["query_id"]))
             r = http.post("/api/me/votes", headers=auth,
                           json={"query_id": body["query_id"], "choice": choice, "request_id": f"bot-{uuid.uuid4()}"})
             if r.status_code == 409:  # answered meanwhile (another tab, another bot run)

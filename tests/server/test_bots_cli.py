@@ -70,3 +70,22 @@ def test_bad_input_is_refused_before_any_vote_and_a_good_round_runs(server, admi
     stats = json.loads(ok.output.strip().splitlines()[-1])
     per = httpx.get(f"{url}/api/studies/{sid}", headers=admin, timeout=30).json()["settings"]["pairs_per_participant"]
     assert stats["votes"] == 2 * per == len(_votes(url, sid))
+
+
+def test_a_round_at_a_time_does_not_repeat_the_same_draws(server, admin):
+    """Driven one round at a time (`--until round`, once per round, the same --seed), a coin-
+    flipping bot's answers differ between rounds: each pair's judgement has its own stream (seed,
+    query id). One stream started afresh per run gave round 2 exactly round 1's flips."""
+    url = server.url
+    created = create_study(url, ["p1"], iterations=2, pairs_per_participant=10, auto_advance=True)
+    sid, tok = created["id"], created["participants"][0]["token"]
+    rounds = []
+    for k in (1, 2):
+        wait_for(url, sid, lambda s, k=k: s["state"] == "collecting" and s["iteration"] == k)
+        run = CliRunner().invoke(bots_cmds.app, ["--utility", "random", "--timeout", "120", "--study", str(sid),
+                                                 "--url", url, "--tokens", tok, "--until", "round"])
+        assert run.exit_code == 0, run.output
+        qs = httpx.get(f"{url}/api/studies/{sid}/iterations/{k}", headers=admin, timeout=30).json()["queries"]
+        rounds.append([q["choice"] for q in sorted(qs, key=lambda q: q["query_id"])])
+    assert all(len(r) == 10 and set(r) <= {"A", "B"} for r in rounds), rounds
+    assert rounds[0] != rounds[1], rounds
