@@ -343,7 +343,7 @@ def study_status(
             typer.echo(f"  agreement between participants: alpha {alpha}{ci} over {ag['units']} pairs judged by more than one")
         if st["w_best"] is not None:
             typer.echo(f"  w_best: {svc.P.describe(st['w_best'])}")
-        if study_id is not None and validation:
+        if validation:  # only read for one study
             typer.echo(f"  validation: {_k_of_n_text(validation)}")
             if inc := validation.get("included"):
                 typer.echo(f"  validation without {', '.join(inc['excluded'])} (excluded): {_k_of_n_text(inc)}")
