@@ -33,7 +33,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=500)
     args = ap.parse_args()
 
-    from server.api import _side, svc
+    from server.api import svc
     from server.models import Query
     from server.render import Renderer, participant_view
     from server.worker import Worker

@@ -4,9 +4,8 @@ from __future__ import annotations
 import csv
 import io
 import json
+import zlib
 from typing import Annotated, Literal
-
-import numpy as np
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Query as Q, Request
 from fastapi.responses import Response
@@ -19,7 +18,7 @@ from starlette.concurrency import run_in_threadpool
 from server import services as svc
 from server.errors import InvalidInput, ServiceError
 from server.models import Participant, Query, Study, Trajectory as TrajRow
-from server.render import participant_view
+from server.render import json_bytes, participant_view, side_json
 from server.schemas import (ErrorOut, ExclusionChange, MeOut, NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn,
                             VoteOut)
 from server.security import token_matches
@@ -326,17 +325,22 @@ def get_trajectory(traj_id: TrajId, session: ReadSessionDep, _: AdminDep) -> dic
 
 # ---------------------------------------------------------------- participant
 
-#: Decimals of the poses a participant's browser gets: positions to the centimetre, headings to
-#: 0.01 rad (0.6 degrees), finer than a robot's drawing shows. The overlay numbers keep
-#: participant_view's 3 (the bots' features and the overlays' labels read them).
-POSE_DECIMALS = 2
-
-
-def _side(session: Session, traj_id: int) -> dict:
-    row = session.get(TrajRow, traj_id)
-    view = participant_view(Trajectory.from_bytes(row.data))
-    view["poses"] = np.round(np.asarray(view["poses"], dtype=float), POSE_DECIMALS).tolist()
-    return {"trajectory_id": row.id, **view}
+def _sides(session: Session, q: Query) -> tuple[bytes, bytes]:
+    """Sides A and B of the pair as JSON: the worker's stored ``payload`` (inflated, 0.6 ms), or
+    for a pair rendered before migration 0008 built from the trajectory's file (~20 ms), as it
+    was at every request before. Not stored then: a GET would take the write lock votes wait on,
+    for pairs only of the rounds rendered before the upgrade."""
+    ids = svc.sides(q)
+    stored = dict(session.execute(select(TrajRow.id, TrajRow.payload).where(TrajRow.id.in_(ids))).all())
+    out = []
+    for tid in ids:
+        z = stored[tid]
+        if z is not None:
+            side = zlib.decompress(z)
+        else:
+            side = side_json(session.scalar(select(TrajRow.data).where(TrajRow.id == tid)))
+        out.append(b'{"trajectory_id":%d,' % tid + side[1:])  # the id first, as the Side model has it
+    return out[0], out[1]
 
 
 def pair_etag(q: Query) -> str:
@@ -355,11 +359,12 @@ def _held(if_none_match: str | None, etag: str) -> bool:
 
 def next_payload(votes: VoteWriter, read: Session, participant: Participant,
                  if_none_match: str | None = None) -> dict | Response:
-    """The next pair, found and decoded in the ``read`` session; a pair's first showing is
-    stamped through the vote writer (one UPDATE, committed with the votes waiting then).
+    """The next pair, found in the ``read`` session and answered with its sides' stored JSON
+    (a waiting or done status as a dict); a pair's first showing is stamped through the vote
+    writer (one UPDATE, committed with the votes waiting then).
 
     A pair the client holds already (``If-None-Match`` names its ETag) is answered 304 without
-    the ~0.5 MB payload, and without decoding its trajectories."""
+    the ~0.5 MB payload, and without reading its sides."""
     # The read snapshot dates from the token check: rows committed since (a round the worker
     # just rendered and the experimenter opened) are not in it. A fresh one sees them. The
     # participant is set aside first, or the rollback would expire it and cost a reload.
@@ -375,13 +380,19 @@ def next_payload(votes: VoteWriter, read: Session, participant: Participant,
             votes.stamp_shown(q.id)  # with the votes waiting, in one commit
         except Exception:  # noqa: BLE001 - logged by the writer; the pair was not marked shown
             raise HTTPException(503, "the pair could not be marked shown just now; ask for it again") from None
-    etag = pair_etag(q)
-    if _held(if_none_match, etag):
-        return Response(status_code=304, headers={"ETag": etag, "Cache-Control": "private, no-cache"})
-    a, b = svc.sides(q)
-    return {"status": "pair", "query_id": q.id, "kind": q.kind, "iteration": q.iteration,
-            "pair_number": nxt["pair_number"], "pairs_this_round": nxt["pairs_this_round"],
-            "watch_to_vote": nxt["watch_to_vote"], "allow_equal": nxt["allow_equal"], "A": _side(read, a), "B": _side(read, b), "etag": etag}
+    # A shared cache must not keep a participant's pair; the browser asks each time.
+    headers = {"ETag": pair_etag(q), "Cache-Control": "private, no-cache"}
+    if _held(if_none_match, headers["ETag"]):
+        return Response(status_code=304, headers=headers)
+    # Sent as bytes: the sides are stored JSON, which as a dict would be parsed, validated
+    # and encoded again at each request. The rest is encoded as FastAPI encodes a NextOut
+    # (every field, null where unset), A and B last as in NextOut.
+    head = NextOut(status="pair", query_id=q.id, kind=q.kind, iteration=q.iteration, pair_number=nxt["pair_number"],
+                   pairs_this_round=nxt["pairs_this_round"], watch_to_vote=nxt["watch_to_vote"],
+                   allow_equal=nxt["allow_equal"]).model_dump(mode="json", exclude={"A", "B"})
+    a, b = _sides(read, q)
+    return Response(json_bytes(head)[:-1] + b',"A":' + a + b',"B":' + b + b"}", media_type="application/json",
+                    headers=headers)
 
 
 PARTICIPANT_ONLY = (401, 403)
@@ -397,15 +408,10 @@ def me_info(me: ParticipantDep):
     304: {"description": "The pair named by If-None-Match is still the next one: the client has it."},
     **refusals(*PARTICIPANT_ONLY, 503, s503="Too many open connections, or the pair's first showing could not be "
                                              "stored just now: ask again.")})
-def me_next(request: Request, response: Response, read: ReadSessionDep, me: ParticipantDep):
+def me_next(request: Request, read: ReadSessionDep, me: ParticipantDep):
     """The next pair (with an ``ETag``: send it back as ``If-None-Match`` to get 304 while the
     pair is unchanged), or a waiting / done status."""
-    out = next_payload(request.app.state.votes, read, me, request.headers.get("if-none-match"))
-    if isinstance(out, dict) and "etag" in out:
-        response.headers["ETag"] = out.pop("etag")
-        # A shared cache must not keep a participant's pair; the browser asks each time.
-        response.headers["Cache-Control"] = "private, no-cache"
-    return out
+    return next_payload(request.app.state.votes, read, me, request.headers.get("if-none-match"))
 
 
 @router.post("/me/votes", response_model=VoteOut, tags=["participant"], responses=refusals(

@@ -78,6 +78,10 @@ class Trajectory(Base):
     env_seed: Mapped[int] = mapped_column(EnvSeed)
     controller: Mapped[str] = mapped_column(String(64))
     data: Mapped[bytes] = mapped_column(LargeBinary)  #: sim.trajectory file format
+    #: The side a participant's browser gets (``server.render.stored_side``), stored by the worker
+    #: with ``data`` so that ``GET /api/me/next`` sends it instead of decoding ``data`` at each
+    #: request (migration 0008); None in rows rendered before. Loaded only where asked for.
+    payload: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 

@@ -1,8 +1,10 @@
 """Rendering trajectories for queries: the shipped policy (or the scripted controller) in the study layout."""
 from __future__ import annotations
 
+import json
 import logging
 import threading
+import zlib
 from functools import lru_cache
 from typing import Callable, Iterator
 
@@ -16,6 +18,10 @@ from sim.trajectory import Trajectory, overlay_series
 log = logging.getLogger("prefnav.render")
 
 LAYOUT_SEED = 0  #: the study's cafe is always ``cafe`` seed 0; queries vary the env seed
+#: Decimals of the poses a participant's browser gets: positions to the centimetre, headings to
+#: 0.01 rad (0.6 degrees), finer than a robot's drawing shows. The overlay numbers keep
+#: participant_view's 3 (the bots' features and the overlays' labels read them).
+POSE_DECIMALS = 2
 #: Pairs rendered in one batched rollout (2 environments each). The simulator's throughput
 #: keeps rising up to about 64 environments; more would only hold more memory.
 PAIRS_PER_BATCH = 32
@@ -102,3 +108,24 @@ def participant_view(traj: Trajectory) -> dict:
         "stop": (traj.stop | traj.collision).astype(int).tolist(),
         "overlay": {k: r3(v) for k, v in ov.items()},
     }
+
+
+def json_bytes(obj) -> bytes:
+    """``obj`` as the API's JSON answers encode it (Starlette's ``JSONResponse.render``)."""
+    return json.dumps(obj, ensure_ascii=False, allow_nan=False, indent=None, separators=(",", ":")).encode("utf-8")
+
+
+def side_json(data: bytes) -> bytes:
+    """One side of a pair as ``GET /api/me/next`` sends it, from the trajectory's stored file,
+    without its ``trajectory_id`` (not known before the row is stored): the worker stores it at
+    render, the server builds it for a pair rendered before migration 0008, the same bytes."""
+    view = participant_view(Trajectory.from_bytes(data))
+    view["poses"] = np.round(np.asarray(view["poses"], dtype=float), POSE_DECIMALS).tolist()
+    return json_bytes(view)
+
+
+def stored_side(data: bytes) -> bytes:
+    """:func:`side_json` as ``trajectory.payload`` keeps it: compressed, since the JSON is about
+    twice the trajectory's own file (the scripted controller's 10 robots, 500 steps: 221 kB
+    against 100 kB; 46 kB compressed, inflated in 0.6 ms where building it took 22 ms)."""
+    return zlib.compress(side_json(data), 6)

@@ -27,7 +27,7 @@ from sqlalchemy import select, update
 from server import attention
 from server.db import Database
 from server.models import Job, OptimizerState, Participant, Query, Study, Trajectory, as_utc, utcnow
-from server.render import Renderer
+from server.render import Renderer, stored_side
 from server.services import (OPTIMIZE, VALIDATION, has_validation, load_optimizer, optimizer_config,
                              training_preferences)
 from sim import params as P
@@ -59,6 +59,13 @@ def env_seed(study: Study, kind: str, iteration: int, index: int) -> int:
     500,000 + up to 102,000 + 5,000 judgements, all below the 1,000,003 between two study seeds."""
     base = int(study.settings.get("seed", 0)) * 1_000_003
     return base + (500_000 if kind == VALIDATION else 0) + iteration * ROUND_STRIDE + index
+
+
+def _encoded(t1: bytes, t2: bytes, p1: bytes | None = None, p2: bytes | None = None) -> dict:
+    """A pair's two trajectory files and their participant sides (``trajectory.payload``; a
+    side not given is built from its file), as ``_store_queries`` takes them: encoded before
+    the write transaction that stores them, which votes wait for."""
+    return {"t1": t1, "t2": t2, "p1": p1 or stored_side(t1), "p2": p2 or stored_side(t2)}
 
 
 def _serialise(opt) -> bytes:
@@ -189,9 +196,8 @@ class Worker:
         # Encoded as each batch comes out: only the bytes of earlier batches are kept.
         for idx, ((w1, w2), (t1, t2), seed) in enumerate(zip(pairs, rendered, seeds)):
             rows.append({"index": idx, "w1": [float(x) for x in w1], "w2": [float(x) for x in w2], "seed": seed,
-                         # encoded here, not in the write transaction that stores them
                          "first_is_a": _blind.random() < 0.5, "t1_first": _blind.random() < 0.5,
-                         "t1": t1.to_bytes(), "t2": t2.to_bytes(),
+                         **_encoded(t1.to_bytes(), t2.to_bytes()),
                          "participant_id": participants[idx % len(participants)].id,
                          "controller": renderer.kind})
         return rows
@@ -227,7 +233,8 @@ class Worker:
                     t1, t2 = s.get(Trajectory, q.traj1_id), s.get(Trajectory, q.traj2_id)
                     rows.append({"w1": q.w1, "w2": q.w2, "seed": q.env_seed,
                                  "first_is_a": (not q.first_is_a) if swap else _blind.random() < 0.5,
-                                 "t1_first": _blind.random() < 0.5, "t1": t1.data, "t2": t2.data,
+                                 "t1_first": _blind.random() < 0.5,
+                                 **_encoded(t1.data, t2.data, t1.payload, t2.payload),
                                  "participant_id": p.id, "controller": t1.controller, "role": "repeat",
                                  "repeat_of": q.id})
         return rows
@@ -264,8 +271,8 @@ class Worker:
         out = []
         for (pid, w), (clean, _), seed in zip(plan, rendered, seeds):
             out.append({"w1": list(w), "w2": list(w), "seed": seed, "first_is_a": _blind.random() < 0.5,
-                        "t1_first": _blind.random() < 0.5, "t1": clean.to_bytes(),
-                        "t2": attention.frozen(clean).to_bytes(), "participant_id": pid,
+                        "t1_first": _blind.random() < 0.5,
+                        **_encoded(clean.to_bytes(), attention.frozen(clean).to_bytes()), "participant_id": pid,
                         "controller": renderer.kind, "role": attention.ROLE})
         return out
 
@@ -283,8 +290,10 @@ class Worker:
 
     def _store_queries(self, s, study_id: int, kind: str, iteration: int, rows: list[dict]) -> None:
         for r in rows:
-            t1 = Trajectory(study_id=study_id, w=r["w1"], env_seed=r["seed"], controller=r["controller"], data=r["t1"])
-            t2 = Trajectory(study_id=study_id, w=r["w2"], env_seed=r["seed"], controller=r["controller"], data=r["t2"])
+            t1 = Trajectory(study_id=study_id, w=r["w1"], env_seed=r["seed"], controller=r["controller"], data=r["t1"],
+                            payload=r["p1"])
+            t2 = Trajectory(study_id=study_id, w=r["w2"], env_seed=r["seed"], controller=r["controller"], data=r["t2"],
+                            payload=r["p2"])
             # The ids of one pair are consecutive: flushed one at a time, in a random order, the
             # smaller is w1's or w2's by chance.
             for t in ((t1, t2) if r["t1_first"] else (t2, t1)):

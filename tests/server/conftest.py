@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import signal
 import socket
@@ -129,6 +130,12 @@ def admin():
 
 def bearer(token: str) -> dict:
     return {"Authorization": f"Bearer {token}"}
+
+
+def as_json(out) -> dict:
+    """What ``server.api.next_payload`` answers, as the client reads it: a pair comes as the
+    bytes of a Response, a waiting or done status as a dict."""
+    return out if isinstance(out, dict) else json.loads(out.body)
 
 
 def vote_round(client, tok, pick) -> list[dict]:

@@ -17,7 +17,7 @@ from server.models import Trajectory as TrajRow
 from server.render import Renderer
 from server.vote_batch import VoteWriter
 from server.worker import Worker
-from tests.server.conftest import TINY_STUDY as TINY
+from tests.server.conftest import TINY_STUDY as TINY, as_json
 
 
 
@@ -44,7 +44,7 @@ def test_next_pair_sees_trajectories_committed_after_the_token_check(db):
         assert read.scalar(select(func.count()).select_from(TrajRow)) == 0
 
         writer = VoteWriter(db)  # stamps the first showing, as the app's does
-        payload = next_payload(writer, read, me)
+        payload = as_json(next_payload(writer, read, me))
         writer.close()
     # ...yet the pair comes back whole.
     assert payload["status"] == "pair"

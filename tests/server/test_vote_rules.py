@@ -12,7 +12,7 @@ from server import services as svc
 from server.models import Participant, Query, Study, Vote
 from server.render import Renderer
 from server.worker import Worker
-from tests.server.conftest import TINY_STUDY as TINY
+from tests.server.conftest import TINY_STUDY as TINY, as_json
 
 
 @pytest.fixture
@@ -85,7 +85,7 @@ def test_a_pair_not_shown_yet_takes_no_vote(db, study):
 
     def shown_next():
         with db.read_session() as read:
-            return next_payload(writer, read, svc.participant_by_token(read, tok["ann"]))["query_id"]
+            return as_json(next_payload(writer, read, svc.participant_by_token(read, tok["ann"])))["query_id"]
 
     for blind in qs["ann"]:
         with pytest.raises(svc.Conflict, match=rf"query {blind} has not been shown to you yet; GET /api/me/next"):

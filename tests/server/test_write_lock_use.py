@@ -15,7 +15,7 @@ from server.models import OptimizerState, Query, Study
 from server.render import Renderer
 from server.vote_batch import VoteWriter
 from server.worker import Worker
-from tests.server.conftest import TINY_STUDY as TINY
+from tests.server.conftest import TINY_STUDY as TINY, as_json
 
 
 
@@ -36,7 +36,7 @@ def db(migrated_db):
 def _next(db, token: str) -> dict:
     with db.read_session() as read:
         me = svc.participant_by_token(read, token)
-        return next_payload(db.votes, read, me)
+        return as_json(next_payload(db.votes, read, me))
 
 
 def _vote(db, token: str, query_id: int, request_id: str):
