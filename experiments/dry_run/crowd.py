@@ -52,13 +52,15 @@ def _free_port() -> int:
 
 
 class Server:
-    """``prefnav serve`` on a fresh data directory (its worker a process beside it)."""
+    """``prefnav serve`` on a fresh data directory (its worker a process beside it), rendering with
+    ``controller`` (``scripted`` or ``policy``, the shipped checkpoint)."""
 
-    def __init__(self, data_dir: Path):
+    def __init__(self, data_dir: Path, controller: str = "scripted"):
         self.port = _free_port()
+        self.auth = H["Authorization"]
         self.url = f"http://127.0.0.1:{self.port}"
         env = {**os.environ, "PREFNAV_DATA_DIR": str(data_dir), "PREFNAV_ADMIN_TOKEN": ADMIN,
-               "PREFNAV_CONTROLLER": "scripted", "PREFNAV_VISER_ENABLED": "false", "PREFNAV_HOST": "127.0.0.1",
+               "PREFNAV_CONTROLLER": controller, "PREFNAV_VISER_ENABLED": "false", "PREFNAV_HOST": "127.0.0.1",
                "PREFNAV_PORT": str(self.port), "PREFNAV_WORKER_POLL_S": "0.2", "OMP_NUM_THREADS": "1"}
         env.pop("PREFNAV_DATABASE_URL", None)
         self.log = data_dir / "server.log"
