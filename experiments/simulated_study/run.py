@@ -119,7 +119,8 @@ def main(argv=None) -> int:
     v = study["validation"]
     best = next(r for r in check["rows"] if r["w"] == "w_best")
     works = v["k"] >= 27 and best["utility"] >= check["best_baseline"]["utility"]
-    result = {"command": "nice -n 10 .venv/bin/python -m experiments.simulated_study.run " + " ".join(argv or sys.argv[1:]),
+    result = {"command": f"nice -n {os.nice(0)} .venv/bin/python -m experiments.simulated_study.run "
+                         + " ".join(argv if argv is not None else sys.argv[1:]),
               "settings": study_body(args.steps, args.iterations), "utility": UTILITY, "noise": NOISE,
               "study": study, "utility_check": check, "works_end_to_end": works,
               "run_s": round(time.monotonic() - t0, 1)}
