@@ -83,7 +83,8 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
             from server.viewer import StudyViewer
 
             app.state.viewer = StudyViewer(db, lambda: app.state.notify(), host=settings.viser_host or settings.host,
-                                           port=settings.viser_port, admin_token=settings.admin_token).start()
+                                           port=settings.viser_port, admin_token=settings.admin_token,
+                                           votes=app.state.votes).start()
             print(f"prefnav: participant viewer (viser) on port {app.state.viewer.port}", flush=True)
         if settings.gc_freeze:
             # A full collection walks every tracked object, ~145 ms for what start-up leaves,

@@ -25,8 +25,8 @@ at :data:`PLOT_HZ`: every update is a websocket message, and one thread sends th
 (``benchmarks/viewer_load.py`` measures how many it keeps at full rate). A reload is a new viser client: the pair comes
 from the database (the participant's first unanswered query) and the playback position and
 "watched to the end" come from :attr:`StudyViewer.progress`, keyed by participant and query,
-never by client id. Votes go through :func:`server.services.cast_vote` in a database session,
-exactly like ``POST /api/me/votes``, then wake the worker.
+never by client id. Votes and first showings go through the server's vote writer
+(:mod:`server.vote_batch`), exactly like ``POST /api/me/votes`` and ``GET /api/me/next``.
 
 Parts: :mod:`server.viewer_geometry` (meshes of a layout and the robot), :mod:`server.viewer_numbers`
 (the panel's numbers, speed texts and buttons, which speed labels show); this module keeps the
@@ -56,6 +56,7 @@ from sim import params as P
 from server.viewer_playback import PlaybackMixin, advance_playback  # noqa: F401
 from server.viewer_scene import SceneMixin
 from server.viewer_vote import VoteMixin
+from server.vote_batch import VoteWriter
 
 # The parts' shared state and constants live in server.viewer_state; callers keep importing them
 # from here.
@@ -80,8 +81,13 @@ class StudyViewer(SceneMixin, PlaybackMixin, VoteMixin):
     """The viser server of the study: builds each client's scene and GUI and plays them back."""
 
     def __init__(self, db: "Database", notify: Callable[[], None], host: str = "127.0.0.1", port: int = 8080,
-                 admin_token: str | None = None):
+                 admin_token: str | None = None, votes: VoteWriter | None = None):
         self.db, self.notify, self.host, self.requested_port = db, notify, host, port
+        # The server's writer (``app.state.votes``): a write transaction of the viewer's own
+        # would queue for the write lock and fsync in front of the REST API's votes, as the
+        # first showings did before they joined its group commits. Alone, a writer of its own.
+        self._own_votes = votes is None
+        self.votes = VoteWriter(db, on_commit=notify) if votes is None else votes
         self.admin_token = admin_token
         self.server: "viser.ViserServer | None" = None
         self.sessions: dict[int, ClientSession] = {}
@@ -123,6 +129,8 @@ class StudyViewer(SceneMixin, PlaybackMixin, VoteMixin):
             self._thread.join(timeout=5)
         if self.server is not None:
             self.server.stop()
+        if self._own_votes:
+            self.votes.close()
 
     # ------------------------------------------------------------ connect
 
@@ -259,8 +267,7 @@ class StudyViewer(SceneMixin, PlaybackMixin, VoteMixin):
             if sess.pair is not None and sess.pair.query_id == q.id and sess.mode == "pair":
                 return
             if q.shown_at is None:
-                with self.db.session() as w:
-                    svc.mark_shown(w, q.id)
+                self.votes.stamp_shown(q.id)  # with the votes waiting, in one commit
             a_id, b_id = svc.sides(q)
             sides = {"A": self._side(s, a_id), "B": self._side(s, b_id)}
             settings = p.study.settings

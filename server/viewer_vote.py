@@ -1,12 +1,11 @@
 """The judgement: the vote buttons (on once both runs were watched to the end), the vote itself
-through the same service code as the REST API, and the confirmation before the next pair.
+through the server's vote writer as the REST API's, and the confirmation before the next pair.
 """
 from __future__ import annotations
 
 import time
 import uuid
 
-from server import services as svc
 from server.errors import ServiceError
 from server.models import Participant
 from server.viewer_state import CONFIRM_S, ClientSession, _guarded, choice_text, log
@@ -48,16 +47,12 @@ class VoteMixin:
             qid = sess.pair.query_id
             request_id = f"viser-{qid}-{choice}-{uuid.uuid4().hex[:16]}"
             try:
-                with self.db.session() as s:
-                    p = s.get(Participant, sess.participant_id)
-                    svc.cast_vote(s, p, qid, choice, request_id)
-                # committed: the vote is acknowledged only now (before the notification, which
-                # only wakes the worker and must not cost the acknowledgement if it fails)
+                with self.db.read_session() as r:
+                    p = r.get(Participant, sess.participant_id)
+                # With the REST API's votes waiting, in one commit; the writer wakes the worker.
+                self.votes.cast(p, qid, choice, request_id)
+                # committed: the vote is acknowledged only now
                 sess.saved_vote = choice
-                try:
-                    self.notify()
-                except Exception:  # noqa: BLE001 - the worker also polls; the vote is stored
-                    log.exception("could not wake the worker after the vote on query %s", qid)
                 text = f"### Thank you!\nYour vote **{choice_text(choice)}** is saved. The next pair comes in a moment …"
             except ServiceError as exc:
                 log.info("vote on query %s not stored: %s", qid, exc.message)

@@ -132,6 +132,22 @@ def bearer(token: str) -> dict:
     return {"Authorization": f"Bearer {token}"}
 
 
+def open_tiny_study(db, name: str) -> tuple[int, str]:
+    """In process: a one-participant :data:`TINY_STUDY` with round 1 rendered (scripted) and
+    open; returns its id and ann's token."""
+    from server import services as svc
+    from server.render import Renderer
+    from server.worker import Worker
+
+    with db.session() as s:
+        study, tokens = svc.create_study(s, name, ["ann"], **TINY_STUDY)
+        study_id = study.id
+    assert Worker(db, Renderer("scripted")).run_one()
+    with db.session() as s:
+        svc.start_iteration(s, study_id)
+    return study_id, tokens[0][1]
+
+
 def as_json(out) -> dict:
     """What ``server.api.next_payload`` answers, as the client reads it: a pair comes as the
     bytes of a Response, a waiting or done status as a dict."""

@@ -14,10 +14,8 @@ websockets = pytest.importorskip("websockets")
 
 from server import services as svc  # noqa: E402
 from server.models import Study  # noqa: E402
-from server.render import Renderer  # noqa: E402
 from server.viewer import StudyViewer, labels_apart, speed_options  # noqa: E402
-from server.worker import Worker  # noqa: E402
-from tests.server.conftest import TINY_STUDY  # noqa: E402
+from tests.server.conftest import TINY_STUDY, open_tiny_study  # noqa: E402
 from tests.viser_client import SceneReader, camera, decode, gui_uuid, set_value  # noqa: E402
 
 
@@ -28,15 +26,9 @@ def _connect(viewer: StudyViewer, token: str):
 
 @pytest.fixture
 def viewer_with_pairs(migrated_db):
-    db = migrated_db
-    with db.session() as s:
-        study, tokens = svc.create_study(s, "states", ["ann"], **TINY_STUDY)
-        study_id = study.id
-    assert Worker(db, Renderer("scripted")).run_one()
-    with db.session() as s:
-        svc.start_iteration(s, study_id)
-    viewer = StudyViewer(db, notify=lambda: None, port=0).start()
-    yield viewer, tokens[0][1]
+    _, token = open_tiny_study(migrated_db, "states")
+    viewer = StudyViewer(migrated_db, notify=lambda: None, port=0).start()
+    yield viewer, token
     viewer.stop()
 
 
