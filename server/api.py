@@ -4,7 +4,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import zlib
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Query as Q, Request
@@ -17,8 +16,9 @@ from starlette.concurrency import run_in_threadpool
 
 from server import services as svc
 from server.errors import InvalidInput, ServiceError
+from server.gzip_parts import Segment, accepts_gzip, gzip_join, plain_join
 from server.models import Participant, Query, Study, Trajectory as TrajRow
-from server.render import json_bytes, participant_view, side_json
+from server.render import json_bytes, participant_view, side_part
 from server.schemas import (ErrorOut, ExclusionChange, MeOut, NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn,
                             VoteOut)
 from server.security import token_matches
@@ -325,22 +325,17 @@ def get_trajectory(traj_id: TrajId, session: ReadSessionDep, _: AdminDep) -> dic
 
 # ---------------------------------------------------------------- participant
 
-def _sides(session: Session, q: Query) -> tuple[bytes, bytes]:
-    """Sides A and B of the pair as JSON: the worker's stored ``payload`` (inflated, 0.6 ms), or
-    for a pair rendered before migration 0008 built from the trajectory's file (~20 ms), as it
-    was at every request before. Not stored then: a GET would take the write lock votes wait on,
-    for pairs only of the rounds rendered before the upgrade."""
+def _sides(session: Session, q: Query) -> list[tuple[int, bytes | Segment]]:
+    """Sides A and B of the pair: each its trajectory id and its JSON after the opening brace,
+    as the worker's stored segment (``trajectory.payload``, gzip-ready: sent as it is), or as
+    bytes for a pair stored before migration 0009 (0008's zlib payload, inflated) or before 0008
+    (no payload: built from the trajectory's file, ~20 ms a side, as it was at every request
+    before). Not stored then: a GET would take the write lock votes wait on, for pairs only of
+    the rounds rendered before the upgrade."""
     ids = svc.sides(q)
     stored = dict(session.execute(select(TrajRow.id, TrajRow.payload).where(TrajRow.id.in_(ids))).all())
-    out = []
-    for tid in ids:
-        z = stored[tid]
-        if z is not None:
-            side = zlib.decompress(z)
-        else:
-            side = side_json(session.scalar(select(TrajRow.data).where(TrajRow.id == tid)))
-        out.append(b'{"trajectory_id":%d,' % tid + side[1:])  # the id first, as the Side model has it
-    return out[0], out[1]
+    return [(tid, side_part(stored[tid], lambda tid=tid: session.scalar(select(TrajRow.data).where(TrajRow.id == tid))))
+            for tid in ids]
 
 
 def pair_etag(q: Query) -> str:
@@ -358,13 +353,16 @@ def _held(if_none_match: str | None, etag: str) -> bool:
 
 
 def next_payload(votes: VoteWriter, read: Session, participant: Participant,
-                 if_none_match: str | None = None) -> dict | Response:
+                 if_none_match: str | None = None, accept_encoding: str | None = None) -> dict | Response:
     """The next pair, found in the ``read`` session and answered with its sides' stored JSON
     (a waiting or done status as a dict); a pair's first showing is stamped through the vote
     writer (one UPDATE, committed with the votes waiting then).
 
     A pair the client holds already (``If-None-Match`` names its ETag) is answered 304 without
-    the ~0.5 MB payload, and without reading its sides."""
+    the ~0.5 MB payload, and without reading its sides. A pair goes gzipped where
+    ``accept_encoding`` (the request's ``Accept-Encoding``) takes it: assembled from the sides the
+    worker stored compressed, with nothing big compressed here (:mod:`server.gzip_parts`)."""
+    gzip_ok = accepts_gzip(accept_encoding)
     # The read snapshot dates from the token check: rows committed since (a round the worker
     # just rendered and the experimenter opened) are not in it. A fresh one sees them. The
     # participant is set aside first, or the rollback would expire it and cost a reload.
@@ -390,9 +388,18 @@ def next_payload(votes: VoteWriter, read: Session, participant: Participant,
     head = NextOut(status="pair", query_id=q.id, kind=q.kind, iteration=q.iteration, pair_number=nxt["pair_number"],
                    pairs_this_round=nxt["pairs_this_round"], watch_to_vote=nxt["watch_to_vote"],
                    allow_equal=nxt["allow_equal"]).model_dump(mode="json", exclude={"A", "B"})
-    a, b = _sides(read, q)
-    return Response(json_bytes(head)[:-1] + b',"A":' + a + b',"B":' + b + b"}", media_type="application/json",
-                    headers=headers)
+    (ta, a), (tb, b) = _sides(read, q)
+    # The id first in each side, as the Side model has it.
+    parts = [json_bytes(head)[:-1] + b',"A":{"trajectory_id":%d,' % ta, a, b',"B":{"trajectory_id":%d,' % tb, b, b"}"]
+    if gzip_ok and all(isinstance(p, Segment) for p in (a, b)):
+        # The stored sides as they are, between the few hundred bytes deflated here (0.2 ms
+        # against ~130 ms to compress it all at level 9). GZipMiddleware passes an answer with
+        # a Content-Encoding through untouched.
+        return Response(gzip_join(parts), media_type="application/json",
+                        headers={**headers, "Content-Encoding": "gzip", "Vary": "Accept-Encoding"})
+    # Plain, for a client that takes no gzip, or a pair stored before migration 0009 (which
+    # the gzip middleware compresses, as every pair was before).
+    return Response(plain_join(parts), media_type="application/json", headers=headers)
 
 
 PARTICIPANT_ONLY = (401, 403)
@@ -411,7 +418,8 @@ def me_info(me: ParticipantDep):
 def me_next(request: Request, read: ReadSessionDep, me: ParticipantDep):
     """The next pair (with an ``ETag``: send it back as ``If-None-Match`` to get 304 while the
     pair is unchanged), or a waiting / done status."""
-    return next_payload(request.app.state.votes, read, me, request.headers.get("if-none-match"))
+    return next_payload(request.app.state.votes, read, me, request.headers.get("if-none-match"),
+                        request.headers.get("accept-encoding"))
 
 
 @router.post("/me/votes", response_model=VoteOut, tags=["participant"], responses=refusals(

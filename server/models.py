@@ -80,7 +80,8 @@ class Trajectory(Base):
     data: Mapped[bytes] = mapped_column(LargeBinary)  #: sim.trajectory file format
     #: The side a participant's browser gets (``server.render.stored_side``), stored by the worker
     #: with ``data`` so that ``GET /api/me/next`` sends it instead of decoding ``data`` at each
-    #: request (migration 0008); None in rows rendered before. Loaded only where asked for.
+    #: request (migration 0008), gzip-ready since 0009 (``server.gzip_parts``; 0008's zlib format
+    #: is still read); None in rows rendered before 0008. Loaded only where asked for.
     payload: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 

@@ -10,6 +10,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from server import gzip_parts
 from sim.bank import World
 from sim.env import seed_list
 from sim.rollout import rollout
@@ -125,7 +126,27 @@ def side_json(data: bytes) -> bytes:
 
 
 def stored_side(data: bytes) -> bytes:
-    """:func:`side_json` as ``trajectory.payload`` keeps it: compressed, since the JSON is about
-    twice the trajectory's own file (the scripted controller's 10 robots, 500 steps: 221 kB
-    against 100 kB; 46 kB compressed, inflated in 0.6 ms where building it took 22 ms)."""
-    return zlib.compress(side_json(data), 6)
+    """:func:`side_json` as ``trajectory.payload`` keeps it: after its opening brace (the
+    route puts the ``trajectory_id`` there), as a gzip-ready segment (:mod:`server.gzip_parts`),
+    so that ``GET /api/me/next`` sends it compressed without compressing it (the JSON is about
+    twice the trajectory's own file: the scripted controller's 10 robots, 500 steps: 223 kB
+    against 100 kB; 51 kB deflated at level 6, 33 ms here in the worker).
+
+    Before migration 0009 it stored ``zlib.compress(side_json(data))``; such payloads are still
+    read (:func:`side_part`), and a repeat of such a pair gets a new one built from the file."""
+    return gzip_parts.stored_segment(side_json(data)[1:])
+
+
+def side_part(payload: bytes | None, data: Callable[[], bytes]) -> bytes | gzip_parts.Segment:
+    """A side's JSON after its opening brace: its stored segment where ``payload`` is one, else
+    the bytes, inflated from 0008's zlib format or built from the trajectory's file (``data()``)
+    where nothing was stored."""
+    seg = gzip_parts.segment(payload)
+    if seg is not None:
+        return seg
+    return (zlib.decompress(payload) if payload is not None else side_json(data()))[1:]
+
+
+def is_stored_side(payload: bytes | None) -> bool:
+    """Whether ``payload`` is a side as :func:`stored_side` stores it now (not 0008's, not None)."""
+    return gzip_parts.segment(payload) is not None

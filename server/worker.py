@@ -27,7 +27,7 @@ from sqlalchemy import select, update
 from server import attention
 from server.db import Database
 from server.models import Job, OptimizerState, Participant, Query, Study, Trajectory, as_utc, utcnow
-from server.render import Renderer, stored_side
+from server.render import Renderer, is_stored_side, stored_side
 from server.services import (OPTIMIZE, VALIDATION, has_validation, load_optimizer, optimizer_config,
                              training_preferences)
 from sim import params as P
@@ -64,8 +64,10 @@ def env_seed(study: Study, kind: str, iteration: int, index: int) -> int:
 def _encoded(t1: bytes, t2: bytes, p1: bytes | None = None, p2: bytes | None = None) -> dict:
     """A pair's two trajectory files and their participant sides (``trajectory.payload``; a
     side not given is built from its file), as ``_store_queries`` takes them: encoded before
-    the write transaction that stores them, which votes wait for."""
-    return {"t1": t1, "t2": t2, "p1": p1 or stored_side(t1), "p2": p2 or stored_side(t2)}
+    the write transaction that stores them, which votes wait for. A repeat takes its pair's
+    sides as stored, unless they are none or in migration 0008's format (not gzip-ready)."""
+    return {"t1": t1, "t2": t2, "p1": p1 if is_stored_side(p1) else stored_side(t1),
+            "p2": p2 if is_stored_side(p2) else stored_side(t2)}
 
 
 def _serialise(opt) -> bytes:

@@ -1,5 +1,7 @@
 """Each pair's participant payload is stored when the worker renders it (migration 0008), so that
-``GET /api/me/next`` sends stored bytes instead of decoding the two trajectories at each request.
+``GET /api/me/next`` sends stored bytes instead of decoding the two trajectories at each request;
+since 0009 stored gzip-ready, so that the route sends them gzipped without compressing them
+(test_gzip_ready_payload.py checks the gzip stream itself).
 
 Over HTTP on the real app in process, on a real SQLite file brought up by the real migrations:
 the stored answer is byte for byte the one built from the trajectories (the way of pairs rendered
@@ -7,13 +9,12 @@ before the migration, which keep no payload and must still be served), and JSON-
 the route sent before: its dict, validated and encoded by FastAPI as a ``NextOut``."""
 from __future__ import annotations
 
-import zlib
-
 import numpy as np
 from sqlalchemy import select
 
 from server.migrate import downgrade
 from server.models import Query, Trajectory as TrajRow
+from server.gzip_parts import inflate, segment
 from server.render import Renderer, participant_view, side_json
 from server.schemas import NextOut
 from server.services import sides
@@ -27,6 +28,11 @@ STUDY = {"name": "stored", "participants": ["ann", "bob"], "agents": 2, "steps":
          "pairs_per_participant": 2, "validation_per_participant": 0, "controller": "scripted",
          "repeat_share": 0.5, "attention_rate": 0.5, "optimizer": {"n_update": 20, "n_sample": 50, "n_forward": 4}}
 PLAIN = {"Accept-Encoding": "identity"}
+
+
+def stored_json(payload: bytes) -> bytes:
+    """A side's JSON from its stored payload (gzip-ready: the JSON after its opening brace)."""
+    return b"{" + inflate(segment(payload))
 
 
 def _as_before(db, pair: dict) -> dict:
@@ -65,7 +71,7 @@ def test_the_stored_payload_is_the_built_one_and_every_rendered_side_has_it(tmp_
             roles = {q.role for q in r.scalars(select(Query).where(Query.iteration == 2))}
             assert roles == {None, "repeat", "attention"}, roles
             # Stored by the worker for every kind of pair, the bytes the server would build.
-            assert all(t.payload is not None and zlib.decompress(t.payload) == side_json(t.data) for t in rows)
+            assert all(t.payload is not None and stored_json(t.payload) == side_json(t.data) for t in rows)
 
         checked = 0
         for tok in (ann, bob):
@@ -115,4 +121,4 @@ def test_pairs_rendered_before_the_migration_are_still_served(tmp_path):
         with db.read_session() as r:
             new = r.scalars(select(TrajRow).where(TrajRow.id > 8)).all()
             assert {q.role for q in r.scalars(select(Query).where(Query.iteration == 2))} == {None, "repeat"}
-            assert new and all(t.payload is not None and zlib.decompress(t.payload) == side_json(t.data) for t in new)
+            assert new and all(t.payload is not None and stored_json(t.payload) == side_json(t.data) for t in new)
