@@ -113,19 +113,23 @@ def wait_for(http, sid: int, pred, what: str, timeout: float = 900) -> dict:
     raise TimeoutError(f"study {sid}: still not {what} after {timeout:.0f} s")
 
 
-def vote(url: str, sid: int, tokens: dict, names: list[str], seed: int) -> int:
-    """The bots of ``names`` answer every pair they have now: ``prefnav bots --until round``, as
-    an experimenter runs it (a command, not an import: experiments/ sits below prefnav_cli in
-    the import rule of tests/test_layering.py)."""
-    kinds = [KINDS[NAMES.index(n)] for n in names]
-    crowd = ",".join(f"{kinds.count(k)}:{k}" for k in dict.fromkeys(kinds))
+def run_bots(url: str, sid: int, tokens: list[str], who: list[str], noise: float, seed: int) -> int:
+    """``prefnav bots --until round`` for ``tokens`` (``who``: its ``--crowd``/``--utility``
+    options), as an experimenter runs it; returns the votes cast. A command, not an import:
+    experiments/ sits below prefnav_cli in the import rule of tests/test_layering.py."""
     cmd = [sys.executable, "-m", "prefnav_cli", "bots", "--study", str(sid), "--url", url,
-           "--tokens", ",".join(tokens[n] for n in names), "--crowd", crowd, "--noise", str(NOISE),
-           "--until", "round", "--seed", str(seed)]
+           "--tokens", ",".join(tokens), *who, "--noise", str(noise), "--until", "round", "--seed", str(seed)]
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
     if done.returncode != 0:
         raise RuntimeError(f"prefnav bots failed ({done.returncode}): {done.stderr[-2000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])["votes"]
+
+
+def vote(url: str, sid: int, tokens: dict, names: list[str], seed: int) -> int:
+    """The bots of ``names`` answer every pair they have now, each of its kind in :data:`KINDS`."""
+    kinds = [KINDS[NAMES.index(n)] for n in names]
+    crowd = ",".join(f"{kinds.count(k)}:{k}" for k in dict.fromkeys(kinds))
+    return run_bots(url, sid, [tokens[n] for n in names], ["--crowd", crowd], NOISE, seed)
 
 
 def by_name(rel: dict) -> dict:

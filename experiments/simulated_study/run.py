@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -18,7 +17,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from experiments.dry_run.crowd import ROOT, Server, _get, _post, validation_of, wait_for
+from experiments.dry_run.crowd import Server, _get, _post, run_bots, validation_of, wait_for
 from experiments.oracle import PairRenderer, SyntheticParticipant
 from policies.policy import load_policy
 from sim import params as P
@@ -37,15 +36,8 @@ def study_body(steps: int, iterations: int) -> dict:
 
 
 def vote(url: str, sid: int, tokens: dict, seed: int) -> int:
-    """Every bot answers the pairs it has now (``prefnav bots --until round``, a command: experiments/
-    sits below prefnav_cli in the import rule of tests/test_layering.py)."""
-    cmd = [sys.executable, "-m", "prefnav_cli", "bots", "--study", str(sid), "--url", url,
-           "--tokens", ",".join(tokens[n] for n in NAMES), "--utility", UTILITY, "--noise", str(NOISE),
-           "--until", "round", "--seed", str(seed)]
-    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
-    if done.returncode != 0:
-        raise RuntimeError(f"prefnav bots failed ({done.returncode}): {done.stderr[-2000:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])["votes"]
+    """Every bot answers the pairs it has now."""
+    return run_bots(url, sid, [tokens[n] for n in NAMES], ["--utility", UTILITY], NOISE, seed)
 
 
 def run_study(server: Server, steps: int, iterations: int) -> dict:

@@ -44,7 +44,7 @@ def measure(world: World, n_agents: int, W: np.ndarray, controller, seed: int, s
     env = NavEnv(world, n_envs=B, n_agents=n_agents, max_steps=steps + 1, seed=seed, shared_episodes=True)
     w = np.repeat(W[:, None, :], n_agents, axis=1)
     obs = env.reset(w)
-    hidden = None if isinstance(controller, Brake) else controller.initial_hidden((B, n_agents))
+    hidden = controller.initial_hidden((B, n_agents))
     sums = {k: np.zeros(B) for k in (*REWARD_PARTS, "return")}
     speed = np.zeros(B)
     for _ in range(steps):

@@ -22,10 +22,6 @@ def speed_to_action(v: np.ndarray, w: np.ndarray) -> np.ndarray:
     return 2.0 * (v - V_MIN) / (max_v - V_MIN) - 1.0
 
 
-def action_to_speed(a_v: np.ndarray, w: np.ndarray) -> np.ndarray:
-    return V_MIN + (np.clip(a_v, -1.0, 1.0) + 1.0) * 0.5 * (w[..., P.MAX_V] - V_MIN)
-
-
 class Capped(ScriptedController):
     """The scripted controller with its forward speed at most ``cap`` m/s (one cap per
     environment row: ``cap`` is ``(B,)``), so one batch holds every cap of a w."""
@@ -38,7 +34,7 @@ class Capped(ScriptedController):
         a, hidden = super().act(obs, w, hidden)
         w = np.broadcast_to(w, obs.shape[:-1] + (P.DIM,))
         cap = self.cap.reshape(self.cap.shape + (1,) * (a.ndim - 1 - self.cap.ndim))
-        v = np.minimum(action_to_speed(a[..., 0], w), cap)
+        v = np.minimum(command_to_velocity(a, w)[0], cap)
         a = a.copy()
         a[..., 0] = np.clip(speed_to_action(v, w), -1.0, 1.0)
         return a, hidden
@@ -72,7 +68,7 @@ class Brake(ScriptedController):
 
     def act_env(self, env: NavEnv, obs: np.ndarray, w: np.ndarray) -> np.ndarray:
         a, _ = super().act(obs, w)
-        v = action_to_speed(a[..., 0], w)
+        v = command_to_velocity(a, w)[0]
         cands = []
         for f in BRAKE_FACTORS:
             c = a.copy()

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from experiments.speed_reward import __main__ as SR
-from experiments.speed_reward.controllers import Brake, Capped, action_to_speed, commanded_outcome, speed_to_action
+from experiments.speed_reward.controllers import Brake, Capped, commanded_outcome, speed_to_action
 from experiments.speed_reward.report import decide
 from sim import params as P
-from sim.env import NavEnv
+from sim.env import NavEnv, command_to_velocity
 from sim.scripted import ScriptedController
 
 
@@ -24,7 +24,8 @@ def crowd(seed=0, n_agents=5, part="max"):
 def test_speed_and_action_are_inverse():
     w = P.BASELINES["mid_mid"]
     v = np.array([-0.2, 0.0, 0.3, 0.75])
-    np.testing.assert_allclose(action_to_speed(speed_to_action(v, w), w), v, atol=1e-12)
+    a = np.stack([speed_to_action(v, w), np.zeros_like(v)], axis=-1)
+    np.testing.assert_allclose(command_to_velocity(a, w)[0], v, atol=1e-12)
     assert speed_to_action(np.array(0.75), w) == pytest.approx(1.0)  # w_maxV is the top of the range
 
 
@@ -33,7 +34,7 @@ def test_capped_never_exceeds_its_cap_and_is_scripted_below_it():
     caps = np.array([0.1, 10.0])  # one cap per environment row; the second never binds
     a_cap, _ = Capped(caps).act(obs, w)
     a_ref, _ = ScriptedController().act(obs, w)
-    assert (action_to_speed(a_cap[0, :, 0], w[0]) <= 0.1 + 1e-9).all()
+    assert (command_to_velocity(a_cap[0], w[0])[0] <= 0.1 + 1e-9).all()
     np.testing.assert_allclose(a_cap[1], a_ref[1])
     np.testing.assert_allclose(a_cap[..., 1], a_ref[..., 1])  # steering untouched
 
