@@ -63,18 +63,22 @@ def test_the_cafes_fill_the_3d_area_at_common_window_sizes(browser, e2e_server, 
     for (width, height), min_height in WINDOWS.items():
         page.set_viewport_size({"width": width, "height": height})
         # The canvas reports its new size, the viewer fits the camera again: wait until two
-        # pictures a moment apart agree.
+        # pictures a moment apart agree and meet the bounds. Two that agree but fall short are
+        # not yet an answer: on a loaded machine the refit can arrive after a steady second
+        # (CI once caught the old camera at 1920x1080, width 0.80); the 30 s limit decides.
+        ok = lambda m: m["height"] >= min_height and m["width"] >= MIN_WIDTH and m["first_row"] > 0  # noqa: E731
         last, deadline = None, time.time() + 30
         while time.time() < deadline:
             time.sleep(1.0)
             box = canvas.bounding_box()  # in the page's coordinates
             now = measure(page.screenshot(clip=box))
-            if last is not None and abs(now["height"] - last["height"]) < 0.01 and now["width"] > 0:
+            steady = last is not None and abs(now["height"] - last["height"]) < 0.01 and now["width"] > 0
+            if steady and ok(now):
                 break
             last = now
         page.screenshot(path=str(artifacts / f"viewer-fit-{width}x{height}.png"))
         seen[(width, height)] = {**now, "canvas": (round(box["width"]), round(box["height"]))}
-        if not (now["height"] >= min_height and now["width"] >= MIN_WIDTH and now["first_row"] > 0):
+        if not ok(now):
             failures.append(((width, height), now))
     ctx.close()
     assert not failures, (failures, seen)
