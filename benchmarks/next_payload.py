@@ -30,6 +30,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from server_load import save_results, server_timing  # noqa: E402
 
 
 def main() -> None:
@@ -72,7 +75,7 @@ def main() -> None:
                 times[name].append((time.perf_counter() - t0) * 1e3)
                 assert r.status_code == 200 and r.json()["status"] == "pair"
                 assert (r.headers.get("content-encoding") == "gzip") == (encoding == "gzip")
-                app[name].append(float(r.headers["server-timing"].split("dur=")[1]))  # server.timing
+                app[name].append(server_timing(r.headers["server-timing"])["app"])  # a first showing adds its phases
                 wire[name] = r.num_bytes_downloaded
                 if name == "identity":  # the same pair as the middleware would have sent it (level 9)
                     wire["gzip_ready_pair_at_level9"] = len(gzip.compress(r.content, 9, mtime=0))
@@ -80,12 +83,9 @@ def main() -> None:
            "repeats": args.repeats,
            **{f"ms_{k}": round(statistics.median(v), 1) for k, v in times.items()},
            **{f"app_ms_{k}": round(statistics.median(v), 1) for k, v in app.items()},
-           **{f"bytes_{k}": v for k, v in wire.items()}, "niceness": os.nice(0),
-           "loadavg_1m": round(os.getloadavg()[0], 2)}
+           **{f"bytes_{k}": v for k, v in wire.items()}, "niceness": os.nice(0)}
     print(json.dumps(out))
-    results = ROOT / "benchmarks" / "results" / "next_payload.jsonl"
-    with results.open("a") as f:
-        f.write(json.dumps(out) + "\n")
+    save_results("next_payload", [out])
 
 
 if __name__ == "__main__":

@@ -115,6 +115,7 @@ def vote_latency(url: str, participants: int, pairs: int, think_s: float = 0.0) 
     wait(url, created["id"], lambda s: s["state"] == "collecting")
     lat: list[float] = []
     app: list[float] = []  # the app's own share of each vote (Server-Timing)
+    phases: list[dict] = []  # and the vote writer's phases of it (server.vote_batch.PHASES)
     errors: list[str] = []
     lock = threading.Lock()
     barrier = threading.Barrier(participants)
@@ -140,10 +141,11 @@ def vote_latency(url: str, participants: int, pairs: int, think_s: float = 0.0) 
                 r = c.post("/api/me/votes", json={"query_id": nxt["query_id"], "choice": "A", "request_id": uuid.uuid4().hex})
                 dt = time.perf_counter() - t0
                 r.raise_for_status()
-                app_ms = float(r.headers["server-timing"].split("dur=")[1])  # server.timing
+                timing = server_timing(r.headers["server-timing"])
                 with lock:
                     lat.append(dt * 1000)
-                    app.append(app_ms)
+                    app.append(timing.pop("app"))
+                    phases.append(timing)
 
     threads = [threading.Thread(target=run, args=(p["token"],)) for p in created["participants"]]
     for t in threads:
@@ -157,7 +159,34 @@ def vote_latency(url: str, participants: int, pairs: int, think_s: float = 0.0) 
             "participants": participants, "votes": len(a),
             "p50_ms": round(float(np.percentile(a, 50)), 2), "p99_ms": round(float(np.percentile(a, 99)), 2),
             "max_ms": round(float(a.max()), 2),
-            "app_p50_ms": round(float(np.percentile(app, 50)), 2), "app_p99_ms": round(float(np.percentile(app, 99)), 2)}
+            "app_p50_ms": round(float(np.percentile(app, 50)), 2), "app_p99_ms": round(float(np.percentile(app, 99)), 2),
+            **phase_figures(phases, lat)}
+
+
+def server_timing(header: str) -> dict[str, float]:
+    """``Server-Timing``'s metrics (:mod:`server.timing`): each ``dur`` in ms, and ``vote-batch``'s
+    ``desc`` (how many ballots shared the vote's transaction) as a number."""
+    out = {}
+    for item in header.split(", "):
+        name, *params = item.split(";")
+        kv = dict(p.split("=", 1) for p in params)
+        out[name] = float(kv["dur"]) if "dur" in kv else float(kv["desc"].strip('"'))
+    return out
+
+
+def phase_figures(phases: list[dict], lat: list[float]) -> dict:
+    """p50 / p99 of each vote-writer phase, and the phases of the slowest 2 % of the votes (the
+    p99 is among them: what its time was spent on)."""
+    names = sorted({k for p in phases for k in p})
+    out = {}
+    for name in names:
+        v = np.array([p.get(name, np.nan) for p in phases])
+        out[f"{name}_p50"] = round(float(np.nanpercentile(v, 50)), 2)
+        out[f"{name}_p99"] = round(float(np.nanpercentile(v, 99)), 2)
+    slow = np.argsort(lat)[-max(1, len(lat) // 50):]
+    out["slowest_2pct"] = {name: round(float(np.nanmean([phases[i].get(name, np.nan) for i in slow])), 2)
+                           for name in names}
+    return out
 
 
 PAPER_STUDY = "5 participants x 2 pairs, 10 agents, 500 steps, paper Algorithm 2 hyperparameters"
@@ -228,9 +257,11 @@ def measure(url: str, controller: str, args, busy: bool) -> list[dict]:
             raise study.error
     for think in () if args.skip_latency else (0.0, args.think):
         runs = [vote_latency(url, args.participants, args.pairs, think) for _ in range(args.latency_repeats)]
+        figures = [k for k, v in runs[0].items() if isinstance(v, float) and all(k in r for r in runs)]
         out.append({**runs[0], "worker_busy": busy, "repeats": len(runs),
-                    **{k: round(float(np.median([r[k] for r in runs])), 2) for k in ("p50_ms", "p99_ms", "max_ms", "app_p50_ms", "app_p99_ms")},
-                    "p99_ms_each": [r["p99_ms"] for r in runs]})
+                    **{k: round(float(np.median([r[k] for r in runs])), 2) for k in figures},
+                    "p99_ms_each": [r["p99_ms"] for r in runs],
+                    "slowest_2pct": [r["slowest_2pct"] for r in runs]})
         print(json.dumps(out[-1]), flush=True)
     if study is not None:
         under = "the vote loads above" if not args.skip_latency else "no other load"
@@ -263,6 +294,9 @@ def main() -> None:
     ap.add_argument("--skip-latency", action="store_true", help="measure only the iteration turnaround")
     ap.add_argument("--http", default="auto", help="uvicorn's HTTP implementation (auto: httptools when installed)")
     ap.add_argument("--loop", default="auto", help="uvicorn's event loop (auto: uvloop when installed)")
+    ap.add_argument("--client-nice", type=int, default=0,
+                    help="niceness of this load generator's threads (0-19; Linux), the servers keeping theirs: "
+                         "participants' browsers do not share the server's cores, these 50 threads do")
     ap.add_argument("--controller", default=None, help="policy or scripted (default: policy if the checkpoint exists)")
     args = ap.parse_args()
     for name in ("repeats", "latency_repeats", "participants", "pairs"):
@@ -276,6 +310,8 @@ def main() -> None:
     except (ValueError, AssertionError):
         ap.error(f"--configs {args.configs!r}: expected WORKER:BATCH[:NICE] items such as thread:1,process:64,process:64:0 "
                  "(NICE 0-19, process workers only)")
+    if not 0 <= args.client_nice <= 19:
+        ap.error("--client-nice must be 0-19")
     if args.skip_latency and (args.skip_turnaround or args.idle_worker):
         ap.error("--skip-latency with --skip-turnaround or --idle-worker leaves nothing to measure")
     from policies.policy import DEFAULT_CHECKPOINT
@@ -291,8 +327,9 @@ def main() -> None:
             server = Server(Path(tmp), controller, args.http, args.loop, worker=mode, vote_batch=batch, nice=nice)
             try:
                 niceness = {} if mode == "thread" else {"worker_nice": 0 if nice is None else nice}
-                out += [{**o, "worker": mode, "vote_batch_max": batch, **niceness}
-                        for o in measure(server.url, controller, args, busy=not args.idle_worker)]
+                measured = at_niceness(args.client_nice, lambda: measure(server.url, controller, args, busy=not args.idle_worker))
+                out += [{**o, "worker": mode, "vote_batch_max": batch, **niceness, "client_nice": args.client_nice}
+                        for o in measured]
             finally:
                 server.stop()
     # What "auto" resolved to: uvicorn takes httptools and uvloop when they are installed.
@@ -303,17 +340,40 @@ def main() -> None:
     save_results("server_load", out)
 
 
+def at_niceness(niceness: int, fn):
+    """``fn()`` in a thread ``niceness`` nicer than this one, as are the threads it starts (on Linux
+    a thread's niceness is its own and its new threads inherit it); the servers, started from
+    this thread, keep theirs."""
+    result: dict = {}
+
+    def run():
+        try:
+            if niceness:
+                tid = threading.get_native_id()
+                os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + niceness)
+            result["out"] = fn()
+        except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread
+            result["error"] = exc
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join()
+    if "error" in result:
+        raise result["error"]
+    return result["out"]
+
+
 def save_results(name: str, out: list[dict]) -> None:
-    """Writes ``benchmarks/results/<name>.jsonl`` with the load average; lines of benchmarks not
-    measured this time (e.g. ``--skip-turnaround``) are kept."""
+    """Appends to ``benchmarks/results/<name>.jsonl``, each line with the load average, the date
+    and the commit measured (``+`` if the tree had changes): the file keeps every earlier run."""
     load = os.getloadavg()[0]
     res = ROOT / "benchmarks" / "results" / f"{name}.jsonl"
     res.parent.mkdir(parents=True, exist_ok=True)
-    measured = {o["benchmark"] for o in out}
-    kept = [line for line in (res.read_text().splitlines() if res.is_file() else [])
-            if line.strip() and json.loads(line)["benchmark"] not in measured]
-    res.write_text("".join(line + "\n" for line in kept)
-                   + "".join(json.dumps({**o, "loadavg_1m": round(load, 2)}) + "\n" for o in out))
+    commit = subprocess.run(["git", "describe", "--always", "--dirty=+"], cwd=ROOT, capture_output=True,
+                            text=True).stdout.strip() or None
+    stamp = {"loadavg_1m": round(load, 2), "date": time.strftime("%Y-%m-%d", time.gmtime()), "commit": commit}
+    with res.open("a") as f:
+        f.writelines(json.dumps({**o, **stamp}) + "\n" for o in out)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from server.render import json_bytes, participant_view, side_part
 from server.schemas import (ErrorOut, ExclusionChange, MeOut, NextOut, StudyCreate, StudyCreated, StudyStatus, VoteIn,
                             VoteOut)
 from server.security import token_matches
-from server.vote_batch import VoteWriter
+from server.timing import SCOPE_KEY as TIMING_KEY
 from sim.trajectory import Trajectory
 
 bearer = HTTPBearer(auto_error=False, description="Admin token or a participant's token")
@@ -60,13 +60,30 @@ def require_admin(request: Request, session: ReadSessionDep, creds: Creds) -> No
         raise HTTPException(403, "not the experimenter's token")
 
 
-def require_participant(session: ReadSessionDep, creds: Creds) -> Participant:
-    if creds is None:
-        raise _unauthorised()
-    p = svc.participant_by_token(session, creds.credentials)
+#: Where :class:`TokenFirstRoute` leaves the participant it found (with the token it checked), so
+#: that the route's own dependency does not look it up again.
+CHECKED_PARTICIPANT = "prefnav.participant"
+
+
+def participant_of(db, token: str) -> Participant:
+    """The participant whose token this is (403 if none), read in a session of its own: detached
+    when returned, with its columns loaded."""
+    with db.read_session() as session:
+        p = svc.participant_by_token(session, token)
     if p is None:
         raise HTTPException(403, "not a participant token of any study")
     return p
+
+
+async def require_participant(request: Request, creds: Creds) -> Participant:
+    """Async, and its read in one hop to the thread pool (none when the route checked the token
+    before the body): each hop waits for the interpreter, which the votes share."""
+    if creds is None:
+        raise _unauthorised()
+    checked = request.scope.get(CHECKED_PARTICIPANT)
+    if checked is not None and checked[0] == creds.credentials:
+        return checked[1]
+    return await run_in_threadpool(participant_of, request.app.state.db, creds.credentials)
 
 
 AdminDep = Annotated[None, Depends(require_admin)]
@@ -94,17 +111,18 @@ class TokenFirstRoute(APIRoute):
         if check is None:
             return handler
 
-        def check_token(request: Request, creds) -> None:
+        def check_admin(request: Request, creds) -> None:
             with request.app.state.db.read_session() as session:
-                if check is require_admin:
-                    require_admin(request, session, creds)
-                else:
-                    require_participant(session, creds)
+                require_admin(request, session, creds)
 
         async def token_first(request: Request):
-            await run_in_threadpool(check_token, request, await bearer(request))
-            # The dependency checks it again: one indexed SELECT, and the handler keeps the
-            # participant of its own session.
+            creds = await bearer(request)
+            if check is require_admin:
+                # The dependency checks it again: one indexed SELECT.
+                await run_in_threadpool(check_admin, request, creds)
+            else:
+                participant = await require_participant(request, creds)  # 401 / 403 before the body
+                request.scope[CHECKED_PARTICIPANT] = (creds.credentials, participant)
             return await handler(request)
 
         return token_first
@@ -352,36 +370,37 @@ def _held(if_none_match: str | None, etag: str) -> bool:
     return etag in tags or "*" in tags
 
 
-def next_payload(votes: VoteWriter, read: Session, participant: Participant,
-                 if_none_match: str | None = None, accept_encoding: str | None = None) -> dict | Response:
-    """The next pair, found in the ``read`` session and answered with its sides' stored JSON
-    (a waiting or done status as a dict); a pair's first showing is stamped through the vote
-    writer (one UPDATE, committed with the votes waiting then).
+SHOWN_NOT_STORED = "the pair could not be marked shown just now; ask for it again"
+
+
+def next_answer(read: Session, participant: Participant, if_none_match: str | None = None,
+                accept_encoding: str | None = None) -> tuple[dict | Response, int | None]:
+    """The next pair, found in the ``read`` session and answered with its sides' stored JSON (a
+    waiting or done status as a dict), and the id of the pair whose first showing must be stamped
+    (through the vote writer) before it is sent: None if shown before, or no pair. Only reads.
 
     A pair the client holds already (``If-None-Match`` names its ETag) is answered 304 without
     the ~0.5 MB payload, and without reading its sides. A pair goes gzipped where
     ``accept_encoding`` (the request's ``Accept-Encoding``) takes it: assembled from the sides the
     worker stored compressed, with nothing big compressed here (:mod:`server.gzip_parts`)."""
     gzip_ok = accepts_gzip(accept_encoding)
-    # The read snapshot dates from the token check: rows committed since (a round the worker
-    # just rendered and the experimenter opened) are not in it. A fresh one sees them. The
-    # participant is set aside first, or the rollback would expire it and cost a reload.
-    read.expunge(participant)
+    # A caller that checked the token in ``read`` has a snapshot from then: rows committed since
+    # (a round the worker just rendered and the experimenter opened) are not in it. A fresh one
+    # sees them. The participant is set aside first, or the rollback would expire it and cost a
+    # reload.
+    if participant in read:
+        read.expunge(participant)
     read.rollback()
     nxt = svc.next_for(read, participant)
     if nxt["status"] != "pair":
         return {"status": nxt["status"], "title": nxt["title"], "message": nxt["message"],
-                **{k: nxt[k] for k in ("completion_code", "completion_redirect") if k in nxt}}
+                **{k: nxt[k] for k in ("completion_code", "completion_redirect") if k in nxt}}, None
     q = nxt["query"]
-    if q.shown_at is None:
-        try:
-            votes.stamp_shown(q.id)  # with the votes waiting, in one commit
-        except Exception:  # noqa: BLE001 - logged by the writer; the pair was not marked shown
-            raise HTTPException(503, "the pair could not be marked shown just now; ask for it again") from None
+    unshown = q.id if q.shown_at is None else None
     # A shared cache must not keep a participant's pair; the browser asks each time.
     headers = {"ETag": pair_etag(q), "Cache-Control": "private, no-cache"}
     if _held(if_none_match, headers["ETag"]):
-        return Response(status_code=304, headers=headers)
+        return Response(status_code=304, headers=headers), unshown
     # Sent as bytes: the sides are stored JSON, which as a dict would be parsed, validated
     # and encoded again at each request. The rest is encoded as FastAPI encodes a NextOut
     # (every field, null where unset), A and B last as in NextOut.
@@ -396,30 +415,41 @@ def next_payload(votes: VoteWriter, read: Session, participant: Participant,
         # against ~130 ms to compress it all at level 9). GZipMiddleware passes an answer with
         # a Content-Encoding through untouched.
         return Response(gzip_join(parts), media_type="application/json",
-                        headers={**headers, "Content-Encoding": "gzip", "Vary": "Accept-Encoding"})
+                        headers={**headers, "Content-Encoding": "gzip", "Vary": "Accept-Encoding"}), unshown
     # Plain, for a client that takes no gzip, or a pair stored before migration 0009 (which
     # the gzip middleware compresses, as every pair was before).
-    return Response(plain_join(parts), media_type="application/json", headers=headers)
+    return Response(plain_join(parts), media_type="application/json", headers=headers), unshown
 
 
 PARTICIPANT_ONLY = (401, 403)
 
 
 @router.get("/me", response_model=MeOut, tags=["participant"], responses=refusals(*PARTICIPANT_ONLY))
-def me_info(me: ParticipantDep):
+def me_info(read: ReadSessionDep, me: ParticipantDep):
     """Whose token this is, without touching any pair (a client's token check)."""
-    return {"name": me.name, "study_id": me.study_id, "study_name": me.study.name}
+    return {"name": me.name, "study_id": me.study_id, "study_name": svc.get_study(read, me.study_id).name}
 
 
 @router.get("/me/next", response_model=NextOut, tags=["participant"], responses={
     304: {"description": "The pair named by If-None-Match is still the next one: the client has it."},
     **refusals(*PARTICIPANT_ONLY, 503, s503="Too many open connections, or the pair's first showing could not be "
                                              "stored just now: ask again.")})
-def me_next(request: Request, read: ReadSessionDep, me: ParticipantDep):
+async def me_next(request: Request, me: ParticipantDep):
     """The next pair (with an ``ETag``: send it back as ``If-None-Match`` to get 304 while the
     pair is unchanged), or a waiting / done status."""
-    return next_payload(request.app.state.votes, read, me, request.headers.get("if-none-match"),
-                        request.headers.get("accept-encoding"))
+    # Async, its reads in one hop to the thread pool and its first showing awaited on the loop:
+    # every hand-over between threads waits for the interpreter the votes need too.
+    def read_answer():
+        with request.app.state.db.read_session() as read:
+            return next_answer(read, me, request.headers.get("if-none-match"), request.headers.get("accept-encoding"))
+
+    answer, unshown = await run_in_threadpool(read_answer)
+    if unshown is not None:
+        try:
+            await request.app.state.votes.stamp_shown_async(unshown, request.scope.get(TIMING_KEY))
+        except Exception:  # noqa: BLE001 - logged by the writer; the pair was not marked shown
+            raise HTTPException(503, SHOWN_NOT_STORED) from None
+    return answer
 
 
 @router.post("/me/votes", response_model=VoteOut, tags=["participant"], responses=refusals(
@@ -428,11 +458,12 @@ def me_next(request: Request, read: ReadSessionDep, me: ParticipantDep):
          'or "equal" in a study without allow_equal.',
     s503="Too many open connections, or the vote could not be stored just now: send it again with the same "
          "request_id (nothing of it was stored)."))
-def me_vote(body: VoteIn, request: Request, me: ParticipantDep):
+async def me_vote(body: VoteIn, request: Request, me: ParticipantDep):
     # Written with the votes that arrive at the same time, in one transaction; answered only once
-    # it committed (server.vote_batch).
+    # it committed (server.vote_batch), awaited on the event loop rather than in a thread.
     try:
-        return request.app.state.votes.cast(me, body.query_id, body.choice, body.request_id)
+        return await request.app.state.votes.cast_async(me, body.query_id, body.choice, body.request_id,
+                                                        request.scope.get(TIMING_KEY))
     except ServiceError:
         raise
     except Exception:  # noqa: BLE001 - logged by the writer; nothing of this vote was stored

@@ -72,6 +72,10 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
     if fresh:
         # Printed once: only its hash is stored.
         print(f"prefnav: generated admin token (shown once, keep it): {fresh}", flush=True)
+    if start_worker:  # the worker is a thread of this process: its torch is this process's
+        from server.worker_process import limit_torch_threads
+
+        limit_torch_threads(settings.worker_threads)
     renderer = Renderer(settings.controller, settings.policy)
     worker = Worker(db, renderer, attempts=settings.job_attempts, poll_s=settings.worker_poll_s,
                     retry_delay_s=settings.job_retry_delay_s)

@@ -101,6 +101,11 @@ class Settings(BaseSettings):
                                     "cores (benchmarks/server_load.py): 10 did not make votes faster and made the "
                                     "turnaround 1.7 times longer, so it is 0; raise it where the worker must yield to "
                                     "other work on the machine.")
+    worker_threads: int = Field(
+        1, ge=1, le=256, description="Threads torch takes in the worker for rendering and training. Measured on 2 cores "
+                                     "(benchmarks/server_load.py, worker busy): 1 took the paced vote p99 from 112 to "
+                                     "54 ms and the turnaround from 11.0 to 7.0 s against torch's default (one per "
+                                     "core), which leaves the server no core of its own.")
     max_body_bytes: int = Field(
         262_144, ge=1024, description="The largest request body taken, in bytes; a larger one is answered 413 "
                                       "before it is read (the largest valid body, a study of 100 participants, is ~15 kB).")

@@ -171,7 +171,23 @@ def completion(study: Study) -> dict:
             "completion_redirect": study.settings.get("completion_redirect")}
 
 
+#: What a write transaction that takes many votes remembers (:func:`lock_studies`, :func:`prepare_votes`).
+LOCKED_STUDIES, QUERIES, REQUEST_IDS, OPEN_LEFT = "locked_studies", "queries", "request_ids", "open_left"
+
+
+def _this_transaction(session: Session, name: str) -> dict:
+    """A dict that lives as long as the session's current transaction: what it says (a lock
+    held, a count) is true only until the transaction ends."""
+    tx = session.get_transaction()
+    memo = session.info.get("prefnav.transaction")
+    if memo is None or memo[0] is not tx:
+        memo = session.info["prefnav.transaction"] = (tx, {})
+    return memo[1].setdefault(name, {})
+
+
 def get_study(session: Session, study_id: int, lock: bool = False) -> Study:
+    if lock and (held := _this_transaction(session, LOCKED_STUDIES).get(study_id)) is not None:
+        return held  # locked by this transaction already (lock_studies): no second SELECT
     stmt = select(Study).where(Study.id == study_id)
     if lock:
         stmt = stmt.with_for_update()
@@ -329,9 +345,40 @@ def next_for(session: Session, participant: Participant) -> dict:
             "allow_equal": allows_equal(study)}
 
 
-def mark_shown(session: Session, query_id: int) -> None:
-    """Record when a query was first shown; a later showing keeps the first time."""
-    session.execute(update(Query).where(Query.id == query_id, Query.shown_at.is_(None)).values(shown_at=utcnow()))
+def mark_shown(session: Session, *query_ids: int) -> None:
+    """Record when queries were first shown; a later showing keeps the first time."""
+    session.execute(update(Query).where(Query.id.in_(query_ids), Query.shown_at.is_(None)).values(shown_at=utcnow()))
+
+
+def lock_studies(session: Session, study_ids: set[int]) -> None:
+    """Lock the studies a write transaction will cast votes in, in one statement that each
+    :func:`cast_vote` would otherwise repeat (``get_study(lock=True)`` finds them then). Taken
+    before the transaction locks any query row (a first showing's UPDATE): two replicas' batches
+    on PostgreSQL then never hold a query and wait for a study while the other holds the study and
+    waits for the query; in id order, never in a circle over studies either."""
+    if study_ids:
+        studies = session.scalars(select(Study).where(Study.id.in_(study_ids)).order_by(Study.id).with_for_update()).all()
+        _this_transaction(session, LOCKED_STUDIES).update({st.id: st for st in studies})
+
+
+def prepare_votes(session: Session, query_ids: set[int], request_ids: set[tuple[int, str]]) -> None:
+    """Before a write transaction casts many votes (``server.vote_batch``), after
+    :func:`lock_studies`: load their queries (with their votes) and look up which
+    ``(participant, request_id)`` are taken, one statement each, where each :func:`cast_vote`
+    would otherwise take its own. Each statement runs with the write lock held and waits for the
+    interpreter the server's other threads share, so a batch's SQL grows with their number."""
+    if query_ids:
+        # Held here: the session's identity map keeps only weak references.
+        _this_transaction(session, QUERIES).update(
+            (q.id, q) for q in session.scalars(select(Query).options(selectinload(Query.vote)).where(Query.id.in_(query_ids))))
+    if request_ids:
+        # Which of these (participant, request_id) are taken: a vote whose pair has none and
+        # whose request_id is free is added without a savepoint, and written with the others.
+        known = _this_transaction(session, REQUEST_IDS)
+        rows = session.execute(select(Vote.participant_id, Vote.request_id).where(
+            Vote.participant_id.in_({p for p, _ in request_ids}), Vote.request_id.in_({r for _, r in request_ids}))).all()
+        taken = set(map(tuple, rows))
+        known.update((key, key in taken) for key in request_ids)
 
 
 def sides(q: Query) -> tuple[int, int]:
@@ -363,11 +410,25 @@ def cast_vote(session: Session, participant: Participant, query_id: int, choice:
     q = session.get(Query, query_id)
     if (q is not None and q.participant_id == participant.id and q.shown_at is not None
             and (q.kind, q.iteration) == _open_round(study)):
-        vote = Vote(query_id=q.id, participant_id=participant.id, choice=choice, request_id=request_id)
+        known = _this_transaction(session, REQUEST_IDS)
+        key = (participant.id, request_id)
+        if known.get(key) is False and query_id in _this_transaction(session, QUERIES) and q.vote is None:
+            # Neither unique constraint can refuse it (prepare_votes looked; this transaction
+            # holds the write lock): no savepoint, and its INSERT waits for the next flush,
+            # one for all such votes of the batch. ``vote.id`` is set by that flush.
+            vote = Vote(query=q, participant_id=participant.id, choice=choice, request_id=request_id)
+            session.add(vote)
+            known[key] = True
+            _close_round_if_answered(session, study)
+            return vote, False
+        session.flush()  # what is pending fails here as itself, not as this vote's IntegrityError
         try:
             # A savepoint, so that a refused insert undoes only itself: votes written together
-            # in one transaction (server.vote_batch) keep theirs.
+            # in one transaction (server.vote_batch) keep theirs. Made inside it (``query=q``
+            # sets ``q.vote``, which its rollback undoes), so that a later vote of the
+            # transaction on the same pair sees this one.
             with session.begin_nested():
+                vote = Vote(query=q, participant_id=participant.id, choice=choice, request_id=request_id)
                 session.add(vote)
         except IntegrityError:
             pass
@@ -393,9 +454,17 @@ def design_text(settings: dict) -> str:
 
 
 def _close_round_if_answered(session: Session, study: Study) -> None:
-    remaining = session.scalar(select(func.count()).select_from(Query).outerjoin(Vote, Vote.query_id == Query.id)
-                               .where(Query.study_id == study.id, *_open_queries(study), Vote.id.is_(None)))
-    if remaining == 0:
+    """Called after each stored vote. The open round's unanswered queries are counted once per
+    transaction and study, then counted down: the study is locked (``get_study(lock=True)``),
+    so no other transaction adds votes to it meanwhile."""
+    left = _this_transaction(session, OPEN_LEFT)
+    key = (study.id, _open_round(study))
+    if key in left:
+        left[key] -= 1
+    else:
+        left[key] = session.scalar(select(func.count()).select_from(Query).outerjoin(Vote, Vote.query_id == Query.id)
+                                   .where(Query.study_id == study.id, *_open_queries(study), Vote.id.is_(None)))
+    if left[key] == 0:
         if study.state == "collecting":
             study.state = "training"
             session.add(Job(study_id=study.id, kind="train", iteration=study.iteration))

@@ -77,6 +77,7 @@ def run(settings: Settings, stop: threading.Event | None = None) -> None:
     It waits up to ``PREFNAV_DB_WAIT_S`` for the database, then as long again for its schema.
     """
     _lower_priority(settings.worker_nice)
+    threads = limit_torch_threads(settings.worker_threads)
     wait_for_database(settings.url, settings.db_wait_s)
     wait_for_schema(settings.url, settings.db_wait_s)
     db = Database(settings.url)
@@ -93,11 +94,20 @@ def run(settings: Settings, stop: threading.Event | None = None) -> None:
         gc.freeze()  # torch and the policy live as long as the process: kept out of full collections
     worker.start_reset()
     print(f"prefnav worker: serving jobs of {db.engine.url.render_as_string(hide_password=True)} "
-          f"(pid {os.getpid()}, polling every {settings.worker_poll_s:g} s)", flush=True)
+          f"(pid {os.getpid()}, polling every {settings.worker_poll_s:g} s, torch threads {threads})", flush=True)
     try:
         worker._loop()
     finally:
         db.dispose()
+
+
+def limit_torch_threads(threads: int) -> int:
+    """Torch's threads for this process (``PREFNAV_WORKER_THREADS``); returns what torch then
+    uses. By default torch takes one per core, and the server's votes wait for a core."""
+    import torch
+
+    torch.set_num_threads(threads)
+    return torch.get_num_threads()
 
 
 def _lower_priority(niceness: int) -> None:

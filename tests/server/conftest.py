@@ -148,8 +148,19 @@ def open_tiny_study(db, name: str) -> tuple[int, str]:
     return study_id, tokens[0][1]
 
 
+def next_payload(votes, read, participant, if_none_match=None, accept_encoding=None):
+    """In process, what ``GET /api/me/next`` answers and stores: ``server.api.next_answer``, then
+    the pair's first showing stamped through ``votes`` (a ``VoteWriter``) before it is returned."""
+    from server.api import next_answer
+
+    answer, unshown = next_answer(read, participant, if_none_match, accept_encoding)
+    if unshown is not None:
+        votes.stamp_shown(unshown)
+    return answer
+
+
 def as_json(out) -> dict:
-    """What ``server.api.next_payload`` answers, as the client reads it: a pair comes as the
+    """What :func:`next_payload` answers, as the client reads it: a pair comes as the
     bytes of a Response, a waiting or done status as a dict."""
     return out if isinstance(out, dict) else json.loads(out.body)
 

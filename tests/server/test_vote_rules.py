@@ -76,7 +76,7 @@ def test_a_vote_before_the_round_opens_is_refused_and_nothing_is_stored(db, stud
 def test_a_pair_not_shown_yet_takes_no_vote(db, study):
     """Query ids are sequential: before, a participant could judge their later pairs unseen (the
     REST API took a vote on any open query of theirs). Pairs are shown, and judged, in turn."""
-    from server.api import next_payload
+    from tests.server.conftest import next_payload
     from server.vote_batch import VoteWriter
 
     study_id, tok, qs = study

@@ -60,7 +60,7 @@ class Serve(ServerProcess):
 
 
 def test_serve_keeps_its_worker_in_a_process_of_its_own(tmp_path):
-    srv = Serve(tmp_path, {**FAST, "PREFNAV_WORKER_NICE": "5"}).start()
+    srv = Serve(tmp_path, {**FAST, "PREFNAV_WORKER_NICE": "5", "PREFNAV_WORKER_THREADS": "3"}).start()
     try:
         first = until(lambda: worker_children(srv.proc.pid), 60, "a worker child of `prefnav serve`")
         assert len(first) == 1
@@ -68,6 +68,7 @@ def test_serve_keeps_its_worker_in_a_process_of_its_own(tmp_path):
               30, "the worker 5 nicer than its server (PREFNAV_WORKER_NICE)")
         sid = create_study(srv.url, ["ann"])["id"]
         wait_for(srv.url, sid, lambda st: st["prepared"] >= 1, timeout=180)  # its first round rendered by the worker process
+        assert "torch threads 3)" in srv.log()  # PREFNAV_WORKER_THREADS, as torch reports it
 
         os.kill(first[0], signal.SIGKILL)
         second = until(lambda: [p for p in worker_children(srv.proc.pid) if p != first[0]], 30,
@@ -98,6 +99,7 @@ def test_a_worker_of_its_own_serves_an_api_only_server(tmp_path):
         out, _ = worker.communicate(timeout=30)
         assert worker.returncode == 0, out.decode(errors="replace")
         assert b"prefnav worker: serving jobs of" in out
+        assert b"torch threads 1)" in out  # PREFNAV_WORKER_THREADS' default: the server keeps a core
     finally:
         if worker is not None and worker.poll() is None:
             worker.kill()

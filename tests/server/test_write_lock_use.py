@@ -10,12 +10,11 @@ import pytest
 from sqlalchemy import event, func, select
 
 from server import services as svc
-from server.api import next_payload
 from server.models import OptimizerState, Query, Study
 from server.render import Renderer
 from server.vote_batch import VoteWriter
 from server.worker import Worker
-from tests.server.conftest import TINY_STUDY as TINY, as_json
+from tests.server.conftest import TINY_STUDY as TINY, as_json, next_payload
 
 
 
