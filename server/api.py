@@ -65,14 +65,19 @@ def require_admin(request: Request, session: ReadSessionDep, creds: Creds) -> No
 CHECKED_PARTICIPANT = "prefnav.participant"
 
 
-def participant_of(db, token: str) -> Participant:
-    """The participant whose token this is (403 if none), read in a session of its own: detached
-    when returned, with its columns loaded."""
-    with db.read_session() as session:
-        p = svc.participant_by_token(session, token)
+def token_owner(session: Session, token: str) -> Participant:
+    """The participant whose token this is, read in ``session``; 403 if none."""
+    p = svc.participant_by_token(session, token)
     if p is None:
         raise HTTPException(403, "not a participant token of any study")
     return p
+
+
+def participant_of(db, token: str) -> Participant:
+    """:func:`token_owner` in a read session of its own: detached when returned, with its columns
+    loaded."""
+    with db.read_session() as session:
+        return token_owner(session, token)
 
 
 async def require_participant(request: Request, creds: Creds) -> Participant:
@@ -374,7 +379,7 @@ SHOWN_NOT_STORED = "the pair could not be marked shown just now; ask for it agai
 
 
 def next_answer(read: Session, participant: Participant, if_none_match: str | None = None,
-                accept_encoding: str | None = None) -> tuple[dict | Response, int | None]:
+                accept_encoding: str | None = None, refresh: bool = True) -> tuple[dict | Response, int | None]:
     """The next pair, found in the ``read`` session and answered with its sides' stored JSON (a
     waiting or done status as a dict), and the id of the pair whose first showing must be stamped
     (through the vote writer) before it is sent: None if shown before, or no pair. Only reads.
@@ -382,15 +387,18 @@ def next_answer(read: Session, participant: Participant, if_none_match: str | No
     A pair the client holds already (``If-None-Match`` names its ETag) is answered 304 without
     the ~0.5 MB payload, and without reading its sides. A pair goes gzipped where
     ``accept_encoding`` (the request's ``Accept-Encoding``) takes it: assembled from the sides the
-    worker stored compressed, with nothing big compressed here (:mod:`server.gzip_parts`)."""
+    worker stored compressed, with nothing big compressed here (:mod:`server.gzip_parts`).
+
+    ``refresh``: start ``read`` a new snapshot first. A caller that checked the token in ``read``
+    a while before has a snapshot from then: rows committed since (a round the worker just
+    rendered and the experimenter opened) are not in it. Off where the token was read in the
+    same breath (the route's own hop), which saves a ROLLBACK and a BEGIN per request."""
     gzip_ok = accepts_gzip(accept_encoding)
-    # A caller that checked the token in ``read`` has a snapshot from then: rows committed since
-    # (a round the worker just rendered and the experimenter opened) are not in it. A fresh one
-    # sees them. The participant is set aside first, or the rollback would expire it and cost a
-    # reload.
-    if participant in read:
-        read.expunge(participant)
-    read.rollback()
+    if refresh:
+        # The participant is set aside first, or the rollback would expire it and cost a reload.
+        if participant in read:
+            read.expunge(participant)
+        read.rollback()
     nxt = svc.next_for(read, participant)
     if nxt["status"] != "pair":
         return {"status": nxt["status"], "title": nxt["title"], "message": nxt["message"],
@@ -434,14 +442,19 @@ def me_info(read: ReadSessionDep, me: ParticipantDep):
     304: {"description": "The pair named by If-None-Match is still the next one: the client has it."},
     **refusals(*PARTICIPANT_ONLY, 503, s503="Too many open connections, or the pair's first showing could not be "
                                              "stored just now: ask again.")})
-async def me_next(request: Request, me: ParticipantDep):
+async def me_next(request: Request, creds: Creds):
     """The next pair (with an ``ETag``: send it back as ``If-None-Match`` to get 304 while the
     pair is unchanged), or a waiting / done status."""
-    # Async, its reads in one hop to the thread pool and its first showing awaited on the loop:
-    # every hand-over between threads waits for the interpreter the votes need too.
+    # Async, the token check and the reads in one hop to the thread pool and one read session,
+    # the first showing awaited on the loop: every hand-over between threads waits for the
+    # interpreter the votes need too, and each session costs a BEGIN and a ROLLBACK.
+    if creds is None:
+        raise _unauthorised()
+
     def read_answer():
         with request.app.state.db.read_session() as read:
-            return next_answer(read, me, request.headers.get("if-none-match"), request.headers.get("accept-encoding"))
+            return next_answer(read, token_owner(read, creds.credentials), request.headers.get("if-none-match"),
+                               request.headers.get("accept-encoding"), refresh=False)
 
     answer, unshown = await run_in_threadpool(read_answer)
     if unshown is not None:

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.stats import binomtest
 from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import Session, selectinload
+from sqlalchemy.orm import Session, contains_eager, selectinload
 
 from server.config import StudyDefaults, load
 from server.errors import Conflict, InvalidInput, NotFound
@@ -324,8 +324,8 @@ def next_for(session: Session, participant: Participant) -> dict:
                                "This page updates by itself when it does."}
         return {"status": "waiting", "title": "Waiting for the next round",
                 "message": "Waiting for the next round; this page updates by itself."}
-    # The votes come in one more SELECT, not one lazy load per query.
-    mine = session.scalars(select(Query).options(selectinload(Query.vote))
+    # The votes come in the same SELECT (a query has at most one), not one lazy load per query.
+    mine = session.scalars(select(Query).outerjoin(Query.vote).options(contains_eager(Query.vote))
                            .where(Query.study_id == study.id, Query.participant_id == participant.id, *cond)
                            .order_by(Query.index)).all()
     if not mine:  # the round is open but its pairs are still rendering (the validation's)
@@ -370,7 +370,8 @@ def prepare_votes(session: Session, query_ids: set[int], request_ids: set[tuple[
     if query_ids:
         # Held here: the session's identity map keeps only weak references.
         _this_transaction(session, QUERIES).update(
-            (q.id, q) for q in session.scalars(select(Query).options(selectinload(Query.vote)).where(Query.id.in_(query_ids))))
+            (q.id, q) for q in session.scalars(select(Query).outerjoin(Query.vote).options(contains_eager(Query.vote))
+                                            .where(Query.id.in_(query_ids))))
     if request_ids:
         # Which of these (participant, request_id) are taken: a vote whose pair has none and
         # whose request_id is free is added without a savepoint, and written with the others.
