@@ -18,6 +18,9 @@ For each configuration (``--configs``) a real uvicorn server starts on a fresh S
 Each vote's latency is also split: ``app_p50_ms`` / ``app_p99_ms`` are the app's own share
 (its ``Server-Timing`` header, :mod:`server.timing`); the rest is spent before the app has the
 request and after it answered (the connection, uvicorn's loop, this process's 50 threads).
+``server_cpu_ms_per_vote`` is the server process's CPU time over the run divided by its votes
+(each with the ``GET /api/me/next`` before it): in a burst the server is busy throughout, so the
+p99 grows with it, and it moves far less with the machine's speed than the latencies do.
 
 Prints one JSON object per measurement and writes them to benchmarks/results/server_load.jsonl.
 """
@@ -101,10 +104,23 @@ def wait(url, sid, pred, timeout=600):
     raise TimeoutError(st)
 
 
-def vote_latency(url: str, participants: int, pairs: int, think_s: float = 0.0) -> dict:
+def cpu_seconds(pid: int | None) -> float | None:
+    """CPU time (user + system) a process has used so far, from Linux's ``/proc`` (None elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, TypeError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def vote_latency(url: str, participants: int, pairs: int, think_s: float = 0.0, server_pid: int | None = None) -> dict:
     """``think_s`` 0: a burst (all participants vote at the same instant, back to back);
     otherwise each participant starts at a random moment and pauses uniformly up to
-    ``think_s`` between votes (real participants watch a pair for over a minute)."""
+    ``think_s`` between votes (real participants watch a pair for over a minute).
+
+    With ``server_pid``, also the server process's CPU time per vote (its ``GET /api/me/next``
+    and its ``POST /api/me/votes``, and whatever else the server did meanwhile): a figure that
+    the machine's speed moves far less than the latencies, which are what the cores left over."""
     body = {"name": "load", "participants": [f"p{i}" for i in range(participants)], "pairs_per_participant": pairs,
             "iterations": 1, "steps": 20, "agents": 3, "auto_advance": True, "controller": "scripted",
             "optimizer": {"n_update": 100, "n_sample": 2 * participants * pairs, "n_forward": 5}}
@@ -148,10 +164,12 @@ def vote_latency(url: str, participants: int, pairs: int, think_s: float = 0.0) 
                     phases.append(timing)
 
     threads = [threading.Thread(target=run, args=(p["token"],)) for p in created["participants"]]
+    cpu0 = cpu_seconds(server_pid)
     for t in threads:
         t.start()
     for t in threads:
         t.join()
+    cpu1 = cpu_seconds(server_pid)
     if errors:
         raise RuntimeError(f"{len(errors)} participants failed, e.g. {errors[0]}")
     a = np.array(lat)
@@ -160,7 +178,8 @@ def vote_latency(url: str, participants: int, pairs: int, think_s: float = 0.0) 
             "p50_ms": round(float(np.percentile(a, 50)), 2), "p99_ms": round(float(np.percentile(a, 99)), 2),
             "max_ms": round(float(a.max()), 2),
             "app_p50_ms": round(float(np.percentile(app, 50)), 2), "app_p99_ms": round(float(np.percentile(app, 99)), 2),
-            **phase_figures(phases, lat)}
+            **phase_figures(phases, lat),
+            **({} if cpu0 is None or cpu1 is None else {"server_cpu_ms_per_vote": round(1000 * (cpu1 - cpu0) / len(a), 3)})}
 
 
 def server_timing(header: str) -> dict[str, float]:
@@ -245,7 +264,7 @@ def turnaround_result(times: list[float], controller: str, under: str) -> dict:
             "all_s": [round(t, 2) for t in times], "settings": PAPER_STUDY}
 
 
-def measure(url: str, controller: str, args, busy: bool) -> list[dict]:
+def measure(url: str, controller: str, args, busy: bool, server_pid: int | None = None) -> list[dict]:
     """The vote-latency loads (with the busy study running unless ``busy`` is off), then the
     busy study's turnarounds until ``args.repeats`` are in."""
     out = []
@@ -256,7 +275,7 @@ def measure(url: str, controller: str, args, busy: bool) -> list[dict]:
         if study.error:
             raise study.error
     for think in () if args.skip_latency else (0.0, args.think):
-        runs = [vote_latency(url, args.participants, args.pairs, think) for _ in range(args.latency_repeats)]
+        runs = [vote_latency(url, args.participants, args.pairs, think, server_pid) for _ in range(args.latency_repeats)]
         figures = [k for k, v in runs[0].items() if isinstance(v, float) and all(k in r for r in runs)]
         out.append({**runs[0], "worker_busy": busy, "repeats": len(runs),
                     **{k: round(float(np.median([r[k] for r in runs])), 2) for k in figures},
@@ -327,7 +346,8 @@ def main() -> None:
             server = Server(Path(tmp), controller, args.http, args.loop, worker=mode, vote_batch=batch, nice=nice)
             try:
                 niceness = {} if mode == "thread" else {"worker_nice": 0 if nice is None else nice}
-                measured = at_niceness(args.client_nice, lambda: measure(server.url, controller, args, busy=not args.idle_worker))
+                measured = at_niceness(args.client_nice, lambda: measure(server.url, controller, args, busy=not args.idle_worker,
+                                                                               server_pid=server.procs[0].pid))
                 out += [{**o, "worker": mode, "vote_batch_max": batch, **niceness, "client_nice": args.client_nice}
                         for o in measured]
             finally:
