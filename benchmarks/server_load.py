@@ -385,12 +385,18 @@ def at_niceness(niceness: int, fn):
 
 def save_results(name: str, out: list[dict]) -> None:
     """Appends to ``benchmarks/results/<name>.jsonl``, each line with the load average, the date
-    and the commit measured (``+`` if the tree had changes): the file keeps every earlier run."""
+    and the commit measured (``+`` if the tree had changes outside benchmarks/results): the file
+    keeps every earlier run."""
     load = os.getloadavg()[0]
     res = ROOT / "benchmarks" / "results" / f"{name}.jsonl"
     res.parent.mkdir(parents=True, exist_ok=True)
-    commit = subprocess.run(["git", "describe", "--always", "--dirty=+"], cwd=ROOT, capture_output=True,
-                            text=True).stdout.strip() or None
+    commit = subprocess.run(["git", "describe", "--always"], cwd=ROOT, capture_output=True, text=True).stdout.strip() or None
+    # ``+``: the tree differed from the commit, results files aside (an earlier run appending
+    # to them changes no code that is measured).
+    changed = subprocess.run(["git", "status", "--porcelain", "--", ".", ":!benchmarks/results"], cwd=ROOT,
+                             capture_output=True, text=True).stdout.strip()
+    if commit and changed:
+        commit += "+"
     stamp = {"loadavg_1m": round(load, 2), "date": time.strftime("%Y-%m-%d", time.gmtime()), "commit": commit}
     with res.open("a") as f:
         f.writelines(json.dumps({**o, **stamp}) + "\n" for o in out)

@@ -4,7 +4,8 @@ from __future__ import annotations
 import csv
 import io
 import json
-from typing import Annotated, Literal
+from collections.abc import Callable
+from typing import Annotated, Literal, TypeVar
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Query as Q, Request
 from fastapi.responses import Response
@@ -25,6 +26,7 @@ from server.security import token_matches
 from server.timing import SCOPE_KEY as TIMING_KEY
 from sim.trajectory import Trajectory
 
+T = TypeVar("T")
 bearer = HTTPBearer(auto_error=False, description="Admin token or a participant's token")
 
 
@@ -89,6 +91,22 @@ async def require_participant(request: Request, creds: Creds) -> Participant:
     if checked is not None and checked[0] == creds.credentials:
         return checked[1]
     return await run_in_threadpool(participant_of, request.app.state.db, creds.credentials)
+
+
+async def participant_read(request: Request, creds: HTTPAuthorizationCredentials | None,
+                           read: Callable[[Session, Participant], T]) -> T:
+    """``read(session, participant)`` for the token's participant (401 / 403 first), the token
+    check and the reads in one hop to the thread pool and one read transaction: in a burst of
+    votes the server's time is its CPU, and each hop between threads and each session (a BEGIN
+    and a ROLLBACK) costs some (``tests/server/test_next_read_cost.py``)."""
+    if creds is None:
+        raise _unauthorised()
+
+    def run() -> T:
+        with request.app.state.db.read_session() as session:
+            return read(session, token_owner(session, creds.credentials))
+
+    return await run_in_threadpool(run)
 
 
 AdminDep = Annotated[None, Depends(require_admin)]
@@ -433,9 +451,10 @@ PARTICIPANT_ONLY = (401, 403)
 
 
 @router.get("/me", response_model=MeOut, tags=["participant"], responses=refusals(*PARTICIPANT_ONLY))
-def me_info(read: ReadSessionDep, me: ParticipantDep):
+async def me_info(request: Request, creds: Creds):
     """Whose token this is, without touching any pair (a client's token check)."""
-    return {"name": me.name, "study_id": me.study_id, "study_name": svc.get_study(read, me.study_id).name}
+    return await participant_read(request, creds, lambda read, me: {
+        "name": me.name, "study_id": me.study_id, "study_name": svc.get_study(read, me.study_id).name})
 
 
 @router.get("/me/next", response_model=NextOut, tags=["participant"], responses={
@@ -445,18 +464,10 @@ def me_info(read: ReadSessionDep, me: ParticipantDep):
 async def me_next(request: Request, creds: Creds):
     """The next pair (with an ``ETag``: send it back as ``If-None-Match`` to get 304 while the
     pair is unchanged), or a waiting / done status."""
-    # Async, the token check and the reads in one hop to the thread pool and one read session,
-    # the first showing awaited on the loop: every hand-over between threads waits for the
-    # interpreter the votes need too, and each session costs a BEGIN and a ROLLBACK.
-    if creds is None:
-        raise _unauthorised()
-
-    def read_answer():
-        with request.app.state.db.read_session() as read:
-            return next_answer(read, token_owner(read, creds.credentials), request.headers.get("if-none-match"),
-                               request.headers.get("accept-encoding"), refresh=False)
-
-    answer, unshown = await run_in_threadpool(read_answer)
+    # The first showing is awaited on the loop, not in a thread (see participant_read).
+    inm, ae = request.headers.get("if-none-match"), request.headers.get("accept-encoding")
+    answer, unshown = await participant_read(request, creds, lambda read, me: next_answer(read, me, inm, ae,
+                                                                                          refresh=False))
     if unshown is not None:
         try:
             await request.app.state.votes.stamp_shown_async(unshown, request.scope.get(TIMING_KEY))

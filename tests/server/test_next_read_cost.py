@@ -1,7 +1,7 @@
-"""What one ``GET /api/me/next`` costs the database (issue 30, item 7): in a burst of votes the
-server's time per request is its CPU, much of it SQLAlchemy's per statement and per session, so
-the route checks the token and reads the pair in one read transaction, the votes coming in the
-pair's own SELECT. The real app in process, a real SQLite file, the real migrations; statements
+"""What one ``GET /api/me/next`` (and ``GET /api/me``) costs the database (issue 30, item 7): in
+a burst of votes the server's time per request is its CPU, much of it SQLAlchemy's per statement
+and per session, so the route checks the token and reads the pair in one read transaction, the
+votes coming in the pair's own SELECT. The real app in process, a real SQLite file, the real migrations; statements
 are counted on the engines as they reach SQLite."""
 from __future__ import annotations
 
@@ -64,3 +64,13 @@ def test_the_one_transaction_still_refuses_bad_tokens(open_pair):
     assert missing.status_code == 401 and missing.headers["www-authenticate"] == "Bearer"
     wrong = client.get("/api/me/next", headers=bearer("not-a-token"))
     assert wrong.status_code == 403 and "not a participant token" in wrong.text
+
+
+def test_whose_token_is_answered_from_one_read_transaction(open_pair):
+    client, token = open_pair
+    reads = Counter(client.app.state.db.read_engine)
+    r = client.get("/api/me", headers=bearer(token))
+    assert r.status_code == 200 and r.json()["name"] == "ann" and r.json()["study_name"] == "cost"
+    assert reads.transactions == 1 and len(reads.statements) == 2, reads.statements  # the participant, the study
+    assert client.get("/api/me").status_code == 401
+    assert client.get("/api/me", headers=bearer("not-a-token")).status_code == 403
