@@ -103,15 +103,37 @@ class ServerProcess:
                 self.kill()
 
 
+def migrated_database(data_dir: Path):
+    """In process: a fresh database brought up by the real migrations, SQLite in ``data_dir``, or
+    PostgreSQL where the suite runs on it (``PREFNAV_TEST_POSTGRES_URL``). Dispose of it after."""
+    from server.db import Database
+    from server.migrate import upgrade
+
+    data_dir.mkdir(parents=True, exist_ok=True)
+    url = database_url_for(data_dir) or f"sqlite:///{data_dir / 'prefnav.db'}"
+    upgrade(url)
+    return Database(url)
+
+
 @pytest.fixture
 def migrated_db(tmp_path):
-    """In process: a real SQLite file brought up by the real migrations."""
+    """In process: a real SQLite file brought up by the real migrations (tests of what only
+    SQLite has: its write lock, its WAL snapshots; and the viewer's, which no database changes)."""
     from server.db import Database
     from server.migrate import upgrade
 
     url = f"sqlite:///{tmp_path / 'prefnav.db'}"
     upgrade(url)
     d = Database(url)
+    yield d
+    d.dispose()
+
+
+@pytest.fixture
+def migrated_any_db(tmp_path):
+    """:func:`migrated_database`: the vote rules and the vote writer's transactions, on
+    PostgreSQL too in the suite's PostgreSQL pass (its row locks and aborted transactions differ)."""
+    d = migrated_database(tmp_path / "db")
     yield d
     d.dispose()
 

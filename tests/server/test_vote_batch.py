@@ -15,13 +15,11 @@ from sqlalchemy import event, func, select
 
 from server import services as svc
 from server.errors import Conflict, NotFound
-from server.db import Database
-from server.migrate import upgrade
 from server.models import Job, Participant, Query, Study, Vote
 from server.render import Renderer
 from server.vote_batch import VoteWriter, _Ballot
 from server.worker import Worker
-from tests.server.conftest import ADMIN, TINY_STUDY, bearer, free_port
+from tests.server.conftest import ADMIN, TINY_STUDY, bearer, free_port, migrated_database
 
 
 def rendered_study(db, names, pairs=2, shown=True):
@@ -48,8 +46,8 @@ def stored(db) -> list[tuple]:
         return sorted(r.execute(select(Vote.query_id, Vote.choice, Vote.request_id)).all())
 
 
-def test_one_transaction_answers_each_vote_as_one_at_a_time_would(migrated_db):
-    db = migrated_db
+def test_one_transaction_answers_each_vote_as_one_at_a_time_would(migrated_any_db):
+    db = migrated_any_db
     _, ps = rendered_study(db, ["ann", "bob"])
     ann, (qa1, qa2), _ = ps["ann"]
     bob, (qb1, _), _ = ps["bob"]
@@ -121,15 +119,14 @@ def _outcome(db, study_id, ballots) -> tuple:
     return answers, stored(db), state, sorted(jobs), shown
 
 
-def test_a_batch_of_showings_and_votes_answers_as_each_alone_would(migrated_db, tmp_path):
+def test_a_batch_of_showings_and_votes_answers_as_each_alone_would(migrated_any_db, tmp_path):
     """The same ballots, once through the vote writer in one transaction and once each in a
     transaction of its own without the writer's shortcuts, on two fresh databases: every
     answer, the stored votes, the study's state and its jobs are the same."""
-    alone_db = Database(f"sqlite:///{tmp_path / 'alone.db'}")
-    upgrade(alone_db.url)
+    alone_db = migrated_database(tmp_path / "alone")
     outcomes = []
     try:
-        for db, together in ((migrated_db, True), (alone_db, False)):
+        for db, together in ((migrated_any_db, True), (alone_db, False)):
             sid, ps = rendered_study(db, ["ann", "bob"], shown=False)
             ballots = _ballots(ps)
             if together:
@@ -157,8 +154,8 @@ def test_a_batch_of_showings_and_votes_answers_as_each_alone_would(migrated_db, 
     assert len(votes) == 4 and state == "training" and jobs == [("prepare", 1), ("train", 1)] and shown == 4
 
 
-def test_a_batch_whose_commit_fails_acknowledges_none_of_its_votes(migrated_db):
-    db = migrated_db
+def test_a_batch_whose_commit_fails_acknowledges_none_of_its_votes(migrated_any_db):
+    db = migrated_any_db
     _, ps = rendered_study(db, ["ann"])
     ann, (q1, q2), _ = ps["ann"]
 

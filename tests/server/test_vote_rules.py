@@ -1,6 +1,6 @@
 """What a vote does in every case: stored once, replayed, refused with the reason, never lost.
 
-In process, on a real SQLite file with the real migrations; the HTTP layer adds only the
+In process, on a real SQLite file (PostgreSQL in the suite's PostgreSQL pass) with the real migrations; the HTTP layer adds only the
 status codes (``tests/server/test_study_flow.py`` and the authorisation matrix cover those).
 """
 from __future__ import annotations
@@ -16,8 +16,8 @@ from tests.server.conftest import TINY_STUDY as TINY, as_json
 
 
 @pytest.fixture
-def db(migrated_db):
-    return migrated_db
+def db(migrated_any_db):
+    return migrated_any_db
 
 
 @pytest.fixture
