@@ -11,7 +11,7 @@ from fastapi import APIRouter, Depends, HTTPException, Path, Query as Q, Request
 from fastapi.responses import Response
 from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from sqlalchemy import select
+from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
@@ -366,6 +366,10 @@ def get_trajectory(traj_id: TrajId, session: ReadSessionDep, _: AdminDep) -> dic
 
 # ---------------------------------------------------------------- participant
 
+#: Built once, as the services' statements of a participant request are.
+_SIDE_PAYLOADS = select(TrajRow.id, TrajRow.payload).where(TrajRow.id.in_(bindparam("ids", expanding=True)))
+
+
 def _sides(session: Session, q: Query) -> list[tuple[int, bytes | Segment]]:
     """Sides A and B of the pair: each its trajectory id and its JSON after the opening brace,
     as the worker's stored segment (``trajectory.payload``, gzip-ready: sent as it is), or as
@@ -374,7 +378,7 @@ def _sides(session: Session, q: Query) -> list[tuple[int, bytes | Segment]]:
     before). Not stored then: a GET would take the write lock votes wait on, for pairs only of
     the rounds rendered before the upgrade."""
     ids = svc.sides(q)
-    stored = dict(session.execute(select(TrajRow.id, TrajRow.payload).where(TrajRow.id.in_(ids))).all())
+    stored = dict(session.execute(_SIDE_PAYLOADS, {"ids": list(ids)}).all())
     return [(tid, side_part(stored[tid], lambda tid=tid: session.scalar(select(TrajRow.data).where(TrajRow.id == tid))))
             for tid in ids]
 

@@ -20,7 +20,7 @@ from datetime import datetime
 
 import numpy as np
 from scipy.stats import binomtest
-from sqlalchemy import func, select, update
+from sqlalchemy import bindparam, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, contains_eager, selectinload
 
@@ -185,13 +185,22 @@ def _this_transaction(session: Session, name: str) -> dict:
     return memo[1].setdefault(name, {})
 
 
+# The statements every participant request runs, built once: SQLAlchemy then skips building
+# them and their cache keys at each request, ~30 % of a small SELECT's CPU (the token lookup:
+# 136 against 193 us in process), which a burst of votes is bound by.
+_STUDY = select(Study).where(Study.id == bindparam("study_id"))
+_STUDY_LOCKED = _STUDY.with_for_update()
+_BY_TOKEN = select(Participant).where(Participant.token_hash == bindparam("token_hash"))
+_OPEN_PAIRS = (select(Query).outerjoin(Query.vote).options(contains_eager(Query.vote))
+               .where(Query.study_id == bindparam("study_id"), Query.participant_id == bindparam("participant_id"),
+                      Query.kind == bindparam("kind"), Query.iteration == bindparam("iteration"))
+               .order_by(Query.index))
+
+
 def get_study(session: Session, study_id: int, lock: bool = False) -> Study:
     if lock and (held := _this_transaction(session, LOCKED_STUDIES).get(study_id)) is not None:
         return held  # locked by this transaction already (lock_studies): no second SELECT
-    stmt = select(Study).where(Study.id == study_id)
-    if lock:
-        stmt = stmt.with_for_update()
-    study = session.scalars(stmt).first()
+    study = session.scalars(_STUDY_LOCKED if lock else _STUDY, {"study_id": study_id}).first()
     if study is None:
         raise NotFound(f"no study with id {study_id}")
     return study
@@ -274,7 +283,7 @@ def start_validation(session: Session, study_id: int) -> Study:
 # ---------------------------------------------------------------- participants
 
 def participant_by_token(session: Session, token: str) -> Participant | None:
-    return session.scalars(select(Participant).where(Participant.token_hash == hash_token(token))).first()
+    return session.scalars(_BY_TOKEN, {"token_hash": hash_token(token)}).first()
 
 
 def _open_round(study: Study) -> tuple[str, int] | None:
@@ -313,8 +322,8 @@ def next_for(session: Session, participant: Participant) -> dict:
     study = get_study(session, participant.study_id)  # this session's view, not the caller's
     if study.state == "done":
         return _done(study, "All judgements of this study are in.")
-    cond = _open_queries(study)
-    if cond is None:
+    open_round = _open_round(study)
+    if open_round is None:
         if study.state == "draft":  # before iteration 1: no round has ever been open
             if study.settings.get("auto_advance"):  # it opens by itself once rendered
                 return {"status": "waiting", "title": "Starting soon",
@@ -325,9 +334,8 @@ def next_for(session: Session, participant: Participant) -> dict:
         return {"status": "waiting", "title": "Waiting for the next round",
                 "message": "Waiting for the next round; this page updates by itself."}
     # The votes come in the same SELECT (a query has at most one), not one lazy load per query.
-    mine = session.scalars(select(Query).outerjoin(Query.vote).options(contains_eager(Query.vote))
-                           .where(Query.study_id == study.id, Query.participant_id == participant.id, *cond)
-                           .order_by(Query.index)).all()
+    mine = session.scalars(_OPEN_PAIRS, {"study_id": study.id, "participant_id": participant.id,
+                                         "kind": open_round[0], "iteration": open_round[1]}).all()
     if not mine:  # the round is open but its pairs are still rendering (the validation's)
         return {"status": "waiting", "title": "Waiting for the next round",
                 "message": "The next round is being prepared; this page updates by itself when it is ready."}
