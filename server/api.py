@@ -75,24 +75,6 @@ def token_owner(session: Session, token: str) -> Participant:
     return p
 
 
-def participant_of(db, token: str) -> Participant:
-    """:func:`token_owner` in a read session of its own: detached when returned, with its columns
-    loaded."""
-    with db.read_session() as session:
-        return token_owner(session, token)
-
-
-async def require_participant(request: Request, creds: Creds) -> Participant:
-    """Async, and its read in one hop to the thread pool (none when the route checked the token
-    before the body): each hop waits for the interpreter, which the votes share."""
-    if creds is None:
-        raise _unauthorised()
-    checked = request.scope.get(CHECKED_PARTICIPANT)
-    if checked is not None and checked[0] == creds.credentials:
-        return checked[1]
-    return await run_in_threadpool(participant_of, request.app.state.db, creds.credentials)
-
-
 async def participant_read(request: Request, creds: HTTPAuthorizationCredentials | None,
                            read: Callable[[Session, Participant], T]) -> T:
     """``read(session, participant)`` for the token's participant (401 / 403 first), the token
@@ -107,6 +89,16 @@ async def participant_read(request: Request, creds: HTTPAuthorizationCredentials
             return read(session, token_owner(session, creds.credentials))
 
     return await run_in_threadpool(run)
+
+
+async def require_participant(request: Request, creds: Creds) -> Participant:
+    """Async, and its read in one hop to the thread pool (none when the route checked the token
+    before the body): each hop waits for the interpreter, which the votes share. The participant
+    comes detached from its read session, its columns loaded."""
+    checked = request.scope.get(CHECKED_PARTICIPANT)
+    if creds is not None and checked is not None and checked[0] == creds.credentials:
+        return checked[1]
+    return await participant_read(request, creds, lambda _session, participant: participant)
 
 
 AdminDep = Annotated[None, Depends(require_admin)]

@@ -191,7 +191,9 @@ def _this_transaction(session: Session, name: str) -> dict:
 _STUDY = select(Study).where(Study.id == bindparam("study_id"))
 _STUDY_LOCKED = _STUDY.with_for_update()
 _BY_TOKEN = select(Participant).where(Participant.token_hash == bindparam("token_hash"))
-_OPEN_PAIRS = (select(Query).outerjoin(Query.vote).options(contains_eager(Query.vote))
+#: Queries with their votes in the same SELECT (a query has at most one).
+_WITH_VOTES = select(Query).outerjoin(Query.vote).options(contains_eager(Query.vote))
+_OPEN_PAIRS = (_WITH_VOTES
                .where(Query.study_id == bindparam("study_id"), Query.participant_id == bindparam("participant_id"),
                       Query.kind == bindparam("kind"), Query.iteration == bindparam("iteration"))
                .order_by(Query.index))
@@ -333,7 +335,7 @@ def next_for(session: Session, participant: Participant) -> dict:
                                "This page updates by itself when it does."}
         return {"status": "waiting", "title": "Waiting for the next round",
                 "message": "Waiting for the next round; this page updates by itself."}
-    # The votes come in the same SELECT (a query has at most one), not one lazy load per query.
+    # The votes come in the same SELECT, not one lazy load per query.
     mine = session.scalars(_OPEN_PAIRS, {"study_id": study.id, "participant_id": participant.id,
                                          "kind": open_round[0], "iteration": open_round[1]}).all()
     if not mine:  # the round is open but its pairs are still rendering (the validation's)
@@ -378,8 +380,7 @@ def prepare_votes(session: Session, query_ids: set[int], request_ids: set[tuple[
     if query_ids:
         # Held here: the session's identity map keeps only weak references.
         _this_transaction(session, QUERIES).update(
-            (q.id, q) for q in session.scalars(select(Query).outerjoin(Query.vote).options(contains_eager(Query.vote))
-                                            .where(Query.id.in_(query_ids))))
+            (q.id, q) for q in session.scalars(_WITH_VOTES.where(Query.id.in_(query_ids))))
     if request_ids:
         # Which of these (participant, request_id) are taken: a vote whose pair has none and
         # whose request_id is free is added without a savepoint, and written with the others.
