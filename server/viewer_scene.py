@@ -10,7 +10,7 @@ import numpy as np
 
 from server.viewer_geometry import WALL_HEIGHT, _quat_z, cafe_meshes, fit_camera, screen_axes, view_direction
 from server.viewer_numbers import SIDE_HEX, labels_apart, numbers_html, speed_text
-from server.viewer_state import CAMERA_ELEVATION_DEG, CAMERA_FOV, ClientSession, FIT_MARGINS, FLOOR_COLOR, GAP, KIND_COLOR, LABEL_GAP_M, LABEL_SLACK_M, PairData, SIDE_COLOR, STOP_COLOR, TITLE_Z, TRAIL_STEPS, _guarded
+from server.viewer_state import CAMERA_ELEVATION_DEG, CAMERA_FOV, ClientSession, FIT_MARGINS, FIT_POSITIONS_KEPT, FLOOR_COLOR, GAP, KIND_COLOR, LABEL_GAP_M, LABEL_SLACK_M, PairData, SIDE_COLOR, STOP_COLOR, TITLE_Z, TRAIL_STEPS, _guarded
 
 
 class SceneMixin:
@@ -76,7 +76,10 @@ class SceneMixin:
 
         The canvas shrinks once the docked panel appears, and a window may be resized, so the
         view is fitted again when the camera reports a new aspect, as long as the participant has
-        not moved the camera.
+        not moved the camera. Every position a fit sent counts as not moved: a browser whose canvas
+        changes twice in quick succession reports the second size with the camera it had before
+        the first refit reached it, and taking that for a participant's drag left the view fitted
+        to the first size (CI caught it at 1920 x 1080).
         """
         cam = sess.client.camera
         if "fit_hooked" not in sess.scene:
@@ -93,18 +96,20 @@ class SceneMixin:
                                        aspect, FIT_MARGINS)
         cam.position = tuple(position)  # (moving the position also moves look_at)
         cam.look_at = tuple(look_at)
-        sess.scene["fit"] = (aspect, np.array(cam.position, dtype=float))
+        sent = sess.scene.get("fit_sent", [])[-(FIT_POSITIONS_KEPT - 1):]
+        sess.scene["fit_sent"] = [*sent, np.array(cam.position, dtype=float)]
+        sess.scene["fit"] = aspect
 
     @_guarded
     def _refit(self, sess: ClientSession) -> None:
-        fit = sess.scene.get("fit")
-        if fit is None or "fit_points" not in sess.scene:
+        aspect = sess.scene.get("fit")
+        if aspect is None or "fit_points" not in sess.scene:
             return
-        aspect, pos = fit
         cam = sess.client.camera
         if abs(float(cam.aspect) - aspect) < 0.02 * aspect:
             return
-        if np.linalg.norm(np.asarray(cam.position, dtype=float) - pos) > 0.05:
+        at = np.asarray(cam.position, dtype=float)
+        if min(np.linalg.norm(at - pos) for pos in sess.scene["fit_sent"]) > 0.05:
             return  # the participant moved the camera: leave it
         with sess.lock:
             self._fit_camera(sess)

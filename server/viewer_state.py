@@ -44,6 +44,8 @@ GAP = 3.0  #: metres between the two cafes
 CAMERA_ELEVATION_DEG = 70.0
 CAMERA_FOV = math.radians(45.0)
 FIT_MARGINS = (0.08, 0.02, 0.03, 0.02)
+#: camera positions the fit sent that a browser may still report as its own (a few resizes' worth)
+FIT_POSITIONS_KEPT = 8
 CAMERA_POSITION = (-2.2, -1.5, 25.7)  #: before the scene is fitted to the client's canvas (the cafes' fit at 1000 x 813 px)
 CAMERA_LOOK_AT = (7.2, -1.5, 0.0)
 TITLE_Z = 1.2  #: metres above the floor of the "Robots A" / "Robots B" titles

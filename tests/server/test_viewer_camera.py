@@ -197,3 +197,32 @@ def test_a_resized_canvas_is_fitted_again_unless_the_participant_moved_the_camer
     assert out["refitted"], "a narrower canvas keeps the view fitted to the wide one"
     assert out["narrow"][0] >= MIN_WIDTH and out["narrow"][1] >= MIN_HEIGHT["900x1000"], out
     assert not out["moved_after_drag"], "the viewer took the camera back from the participant"
+
+
+
+def test_two_quick_resizes_end_fitted_to_the_last_canvas(waiting_viewer):
+    """A browser whose canvas changes twice before the first refit reaches it reports the second
+    size with the camera it had before: that is not the participant's drag, and the view ends
+    fitted to the last canvas, as a page opened at that size is (CI caught the view left fitted
+    to the size before, at 1920 x 1080)."""
+    viewer, token = waiting_viewer
+
+    async def session() -> dict:
+        async with _connect(viewer, token) as ws:
+            await ws.send(camera_message(1520, 1033))
+            cam = Camera(ws)
+            await cam.until_built()
+            wide = cam.position
+        async with _connect(viewer, token) as ws:
+            await ws.send(camera_message(1000, 813))
+            cam = Camera(ws)
+            await cam.until_built()
+            before = (cam.position, cam.look_at, cam.fov)
+            await ws.send(camera_message(880, 673, *before))
+            await cam.until_moved(cam.moves + 1, timeout=15.0)  # the server refitted to 880 x 673
+            await ws.send(camera_message(1520, 1033, *before))  # sent before that refit came
+            await cam.until_moved(cam.moves + 1, timeout=5.0)
+            return {"wide": wide, "after": cam.position}
+
+    out = asyncio.run(session())
+    assert np.allclose(out["after"], out["wide"], atol=0.01), out
