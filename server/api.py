@@ -174,6 +174,10 @@ ADMIN_STUDY = (401, 403, 404, 422)
 ADMIN_STUDY_MOVE = (401, 403, 404, 409, 422)
 
 router = APIRouter(prefix="/api", route_class=TokenFirstRoute, responses=ANY_ROUTE)
+#: The routes every participant calls at each pair (``server.app`` includes them first): a request
+#: is matched against the routes in order, and twice (FastAPI matches, then handles), so these
+#: come before the experimenter's dozen.
+participant_router = APIRouter(prefix="/api", route_class=TokenFirstRoute, responses=ANY_ROUTE)
 
 
 @router.get("/health", tags=["meta"])
@@ -446,14 +450,14 @@ def next_answer(read: Session, participant: Participant, if_none_match: str | No
 PARTICIPANT_ONLY = (401, 403)
 
 
-@router.get("/me", response_model=MeOut, tags=["participant"], responses=refusals(*PARTICIPANT_ONLY))
+@participant_router.get("/me", response_model=MeOut, tags=["participant"], responses=refusals(*PARTICIPANT_ONLY))
 async def me_info(request: Request, creds: Creds):
     """Whose token this is, without touching any pair (a client's token check)."""
     return await participant_read(request, creds, lambda read, me: {
         "name": me.name, "study_id": me.study_id, "study_name": svc.get_study(read, me.study_id).name})
 
 
-@router.get("/me/next", response_model=NextOut, tags=["participant"], responses={
+@participant_router.get("/me/next", response_model=NextOut, tags=["participant"], responses={
     304: {"description": "The pair named by If-None-Match is still the next one: the client has it."},
     **refusals(*PARTICIPANT_ONLY, 503, s503="Too many open connections, or the pair's first showing could not be "
                                              "stored just now: ask again.")})
@@ -472,7 +476,7 @@ async def me_next(request: Request, creds: Creds):
     return answer
 
 
-@router.post("/me/votes", response_model=VoteOut, tags=["participant"], responses=refusals(
+@participant_router.post("/me/votes", response_model=VoteOut, tags=["participant"], responses=refusals(
     *PARTICIPANT_ONLY, 404, 409, 422, 503, s404="The query is not one of this participant's.",
     s409='The pair was not shown yet, its round is not open, a different vote (same pair or request_id) is stored, '
          'or "equal" in a study without allow_equal.',

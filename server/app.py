@@ -15,7 +15,7 @@ from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.engine import make_url
 
-from server.api import router
+from server.api import participant_router, router
 from server.config import Settings, StudyDefaults, get_settings, load
 from server.db import Database
 from server.error_handlers import install_error_handlers
@@ -113,7 +113,6 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
 
     app = FastAPI(title="prefnav study server", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None,
                   description="Preference studies for adaptable robot navigation (Choi et al., ICRA 2020).")
-    install_api_docs(app)
     app.state.settings, app.state.db, app.state.worker = settings, db, worker
     app.state.admin_token_generated = fresh
     app.state.notify = worker.notify
@@ -129,8 +128,11 @@ def create_app(settings: Settings | None = None, start_worker: bool | None = Non
 
     install_error_handlers(app)
 
+    # Requests are matched against the routes in order: the participants' first.
+    app.include_router(participant_router)
     app.include_router(router)
     app.include_router(pages_router)
+    install_api_docs(app)
     mount_static(app)
     install_log_masking()
     return app

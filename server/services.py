@@ -22,7 +22,7 @@ import numpy as np
 from scipy.stats import binomtest
 from sqlalchemy import bindparam, func, select, update
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import Session, contains_eager, selectinload
+from sqlalchemy.orm import Session, contains_eager, load_only, selectinload
 
 from server.config import StudyDefaults, load
 from server.errors import Conflict, InvalidInput, NotFound
@@ -193,7 +193,14 @@ _STUDY_LOCKED = _STUDY.with_for_update()
 _BY_TOKEN = select(Participant).where(Participant.token_hash == bindparam("token_hash"))
 #: Queries with their votes in the same SELECT (a query has at most one).
 _WITH_VOTES = select(Query).outerjoin(Query.vote).options(contains_eager(Query.vote))
-_OPEN_PAIRS = (_WITH_VOTES
+#: A participant's pairs of the open round, each with only what :func:`next_for`'s callers read
+#: (which one comes next, its sides, whether it was shown and voted on): loading the rest was a
+#: third of a pair read's CPU (each pair's two w lists parsed from JSON and its timestamps from
+#: text, twenty pairs a round). Anything else read from them raises, instead of a SELECT each.
+_OPEN_PAIRS = (select(Query).outerjoin(Query.vote)
+               .options(load_only(Query.id, Query.kind, Query.iteration, Query.first_is_a, Query.traj1_id,
+                                  Query.traj2_id, Query.shown_at, raiseload=True),
+                        contains_eager(Query.vote).load_only(Vote.id, raiseload=True))
                .where(Query.study_id == bindparam("study_id"), Query.participant_id == bindparam("participant_id"),
                       Query.kind == bindparam("kind"), Query.iteration == bindparam("iteration"))
                .order_by(Query.index))

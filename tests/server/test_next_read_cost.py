@@ -74,3 +74,35 @@ def test_whose_token_is_answered_from_one_read_transaction(open_pair):
     assert reads.transactions == 1 and len(reads.statements) == 2, reads.statements  # the participant, the study
     assert client.get("/api/me").status_code == 401
     assert client.get("/api/me", headers=bearer("not-a-token")).status_code == 403
+
+
+def test_the_pairs_come_without_what_the_answer_does_not_read(open_pair):
+    """The round's pairs are read without their w lists (JSON, parsed per row) and timestamps
+    (parsed from text on SQLite), which no participant answer uses."""
+    client, token = open_pair
+    reads = Counter(client.app.state.db.read_engine)
+    assert client.get("/api/me/next", headers=bearer(token)).status_code == 200
+    (pairs,) = [s for s in reads.statements if "JOIN vote" in s]
+    columns = pairs.split("FROM")[0]
+    assert "shown_at" in columns and "traj1_id" in columns, columns
+    for unread in ("w1", "w2", "created_at", "env_seed", "role"):
+        assert unread not in columns, (unread, columns)
+
+
+def test_the_participants_routes_are_matched_first(open_pair, monkeypatch):
+    """A request is matched against the routes in order (twice: FastAPI matches, then handles):
+    a participant's pair and vote are not tried against the experimenter's routes first."""
+    from starlette.routing import Mount, Route
+
+    client, token = open_pair
+    tried: list[str] = []
+    for cls in (Route, Mount):
+        original = cls.matches
+
+        def counting(self, scope, original=original):
+            tried.append(getattr(self, "path", "?"))
+            return original(self, scope)
+        monkeypatch.setattr(cls, "matches", counting)
+    assert client.get("/api/me/next", headers=bearer(token)).status_code == 200
+    assert tried and not any(p.startswith("/api/studies") or p == "/docs" for p in tried), tried
+    assert len(tried) <= 6, tried
