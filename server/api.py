@@ -78,23 +78,25 @@ def token_owner(session: Session, token: str) -> Participant:
 async def participant_read(request: Request, creds: HTTPAuthorizationCredentials | None,
                            read: Callable[[Session, Participant], T]) -> T:
     """``read(session, participant)`` for the token's participant (401 / 403 first), the token
-    check and the reads in one hop to the thread pool and one read transaction: in a burst of
-    votes the server's time is its CPU, and each hop between threads and each session (a BEGIN
-    and a ROLLBACK) costs some (``tests/server/test_next_read_cost.py``)."""
+    check and the reads in one read transaction, on the event loop on SQLite and in one hop to
+    the thread pool on a server database (``Database.reads_inline``): in a burst of votes the
+    server's time is its CPU, and each hop between threads and each session (a BEGIN and a
+    ROLLBACK) costs some (``tests/server/test_next_read_cost.py``)."""
     if creds is None:
         raise _unauthorised()
+    db = request.app.state.db
 
     def run() -> T:
-        with request.app.state.db.read_session() as session:
+        with db.read_session() as session:
             return read(session, token_owner(session, creds.credentials))
 
-    return await run_in_threadpool(run)
+    return run() if db.reads_inline else await run_in_threadpool(run)
 
 
 async def require_participant(request: Request, creds: Creds) -> Participant:
-    """Async, and its read in one hop to the thread pool (none when the route checked the token
-    before the body): each hop waits for the interpreter, which the votes share. The participant
-    comes detached from its read session, its columns loaded."""
+    """Async, and its read as :func:`participant_read` does it (none when the route checked the
+    token before the body): each hop waits for the interpreter, which the votes share. The
+    participant comes detached from its read session, its columns loaded."""
     checked = request.scope.get(CHECKED_PARTICIPANT)
     if creds is not None and checked is not None and checked[0] == creds.credentials:
         return checked[1]

@@ -93,6 +93,12 @@ class Database:
         # the pool times out (seen on PostgreSQL with 20 simultaneous votes). With two pools no
         # request holding a write connection ever waits for a read one, so they only queue.
         self.read_engine = make_engine(url, immediate=False)
+        #: Whether a participant request's reads (``server.api.participant_read``) run on the event
+        #: loop rather than in the thread pool. SQLite's are in process and never wait, neither for
+        #: a lock (WAL) nor for the network, and the hop to a thread and back cost a burst of votes
+        #: more than it let run beside them (benchmarks/server_load.py, docs/operations.md). A
+        #: server database's reads would hold the loop for their round trips: they hop.
+        self.reads_inline = self.engine.dialect.name == "sqlite"
         self.sessions = sessionmaker(self.engine, expire_on_commit=False)
         self.read_sessions = sessionmaker(self.read_engine, expire_on_commit=False)
 

@@ -106,3 +106,25 @@ def test_the_participants_routes_are_matched_first(open_pair, monkeypatch):
     assert client.get("/api/me/next", headers=bearer(token)).status_code == 200
     assert tried and not any(p.startswith("/api/studies") or p == "/docs" for p in tried), tried
     assert len(tried) <= 6, tried
+
+
+def test_on_sqlite_a_participants_reads_take_no_hop_to_a_thread(open_pair, monkeypatch):
+    """SQLite's reads run on the event loop (``Database.reads_inline``): the hop to a thread and
+    back cost a burst of votes more than it let run beside them. A server database's hop."""
+    import server.api as api
+    from server.db import Database
+
+    client, token = open_pair
+    hops = []
+
+    async def recording(fn, *args):
+        hops.append(fn)
+        return fn(*args)
+    monkeypatch.setattr(api, "run_in_threadpool", recording)
+    r = client.get("/api/me/next", headers=bearer(token))
+    assert r.status_code == 200 and client.get("/api/me", headers=bearer(token)).status_code == 200
+    vote = client.post("/api/me/votes", headers=bearer(token),
+                       json={"query_id": r.json()["query_id"], "choice": "A", "request_id": "inline-1"})
+    assert vote.status_code == 200, vote.text
+    assert hops == []
+    assert not Database("postgresql+psycopg://prefnav@127.0.0.1:1/prefnav").reads_inline
