@@ -96,8 +96,10 @@ class Database:
         #: Whether a participant request's reads (``server.api.participant_read``) run on the event
         #: loop rather than in the thread pool. SQLite's are in process and never wait, neither for
         #: a lock (WAL) nor for the network, and the hop to a thread and back cost a burst of votes
-        #: more than it let run beside them (benchmarks/server_load.py, docs/operations.md). A
-        #: server database's reads would hold the loop for their round trips: they hop.
+        #: more than it let run beside them (benchmarks/server_load.py, docs/operations.md). The
+        #: one slow read, a pair stored before migration 0009 (its sides built from their files,
+        #: ~20 ms each), then holds the loop as long. A server database's reads would hold it for
+        #: their round trips: they hop.
         self.reads_inline = self.engine.dialect.name == "sqlite"
         self.sessions = sessionmaker(self.engine, expire_on_commit=False)
         self.read_sessions = sessionmaker(self.read_engine, expire_on_commit=False)

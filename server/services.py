@@ -194,9 +194,9 @@ _BY_TOKEN = select(Participant).where(Participant.token_hash == bindparam("token
 #: Queries with their votes in the same SELECT (a query has at most one).
 _WITH_VOTES = select(Query).outerjoin(Query.vote).options(contains_eager(Query.vote))
 #: A participant's pairs of the open round, each with only what :func:`next_for`'s callers read
-#: (which one comes next, its sides, whether it was shown and voted on): loading the rest was a
-#: third of a pair read's CPU (each pair's two w lists parsed from JSON and its timestamps from
-#: text, twenty pairs a round). Anything else read from them raises, instead of a SELECT each.
+#: (which one comes next, its sides, whether it was shown and voted on), not each pair's two w
+#: lists (parsed from JSON) and timestamps (parsed from text), twenty pairs a round: ~8 % of a
+#: ``GET /api/me/next``'s CPU. Anything else read from them raises, instead of a SELECT each.
 _OPEN_PAIRS = (select(Query).outerjoin(Query.vote)
                .options(load_only(Query.id, Query.kind, Query.iteration, Query.first_is_a, Query.traj1_id,
                                   Query.traj2_id, Query.shown_at, raiseload=True),
