@@ -383,16 +383,18 @@ def _sides(session: Session, q: Query) -> list[tuple[int, bytes | Segment]]:
 
 def pair_etag(q: Query) -> str:
     """A pair's payload never changes: its query and the trajectory ids shown as A and B name it
-    (nothing a participant does not see already: no w, no first_is_a)."""
+    (nothing a participant does not see already: no w, no first_is_a). Weak: the gzip and the
+    identity bodies differ byte for byte and share it (a strong tag must differ per coding)."""
     a, b = svc.sides(q)
-    return f'"pair-v1-{q.id}-{a}-{b}"'
+    return f'W/"pair-v1-{q.id}-{a}-{b}"'
 
 
 def _held(if_none_match: str | None, etag: str) -> bool:
+    """``If-None-Match`` names ``etag``, compared weakly (as RFC 9110 has it for this header)."""
     if not if_none_match:
         return False
     tags = [t.strip().removeprefix("W/") for t in if_none_match.split(",")]
-    return etag in tags or "*" in tags
+    return etag.removeprefix("W/") in tags or "*" in tags
 
 
 SHOWN_NOT_STORED = "the pair could not be marked shown just now; ask for it again"

@@ -31,7 +31,10 @@ def test_a_pair_is_gzipped_compact_and_not_sent_again(tmp_path):
 
         again = client.get("/api/me/next", headers={**me, "If-None-Match": etag})
         assert again.status_code == 304 and again.content == b"" and again.headers["etag"] == etag
-        assert client.get("/api/me/next", headers={**me, "If-None-Match": f'W/{etag}, "other"'}).status_code == 304
+        # Weak: the gzip and identity bodies share it. Matched weakly, with or without the W/.
+        assert etag.startswith('W/"pair-v1-'), etag
+        assert client.get("/api/me/next", headers={**me, "If-None-Match": f'{etag}, "other"'}).status_code == 304
+        assert client.get("/api/me/next", headers={**me, "If-None-Match": etag.removeprefix("W/")}).status_code == 304
         assert client.get("/api/me/next", headers={**me, "If-None-Match": '"pair-v1-0-0-0"'}).status_code == 200
 
         vote = {"query_id": pair["query_id"], "choice": "A", "request_id": "one"}
