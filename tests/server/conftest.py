@@ -103,28 +103,31 @@ class ServerProcess:
                 self.kill()
 
 
-def migrated_database(data_dir: Path):
-    """In process: a fresh database brought up by the real migrations, SQLite in ``data_dir``, or
-    PostgreSQL where the suite runs on it (``PREFNAV_TEST_POSTGRES_URL``). Dispose of it after."""
+def _sqlite_url(data_dir: Path) -> str:
+    return f"sqlite:///{data_dir / 'prefnav.db'}"
+
+
+def _migrated(url: str):
+    """In process: the database at ``url`` brought up by the real migrations. Dispose of it after."""
     from server.db import Database
     from server.migrate import upgrade
 
-    data_dir.mkdir(parents=True, exist_ok=True)
-    url = database_url_for(data_dir) or f"sqlite:///{data_dir / 'prefnav.db'}"
     upgrade(url)
     return Database(url)
+
+
+def migrated_database(data_dir: Path):
+    """A fresh migrated database: SQLite in ``data_dir``, or PostgreSQL where the suite runs on
+    it (``PREFNAV_TEST_POSTGRES_URL``). Dispose of it after."""
+    data_dir.mkdir(parents=True, exist_ok=True)
+    return _migrated(database_url_for(data_dir) or _sqlite_url(data_dir))
 
 
 @pytest.fixture
 def migrated_db(tmp_path):
     """In process: a real SQLite file brought up by the real migrations (tests of what only
     SQLite has: its write lock, its WAL snapshots; and the viewer's, which no database changes)."""
-    from server.db import Database
-    from server.migrate import upgrade
-
-    url = f"sqlite:///{tmp_path / 'prefnav.db'}"
-    upgrade(url)
-    d = Database(url)
+    d = _migrated(_sqlite_url(tmp_path))
     yield d
     d.dispose()
 
